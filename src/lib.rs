@@ -1,0 +1,18 @@
+//! # rigidity
+//!
+//! Learns the rigid parts of a moving object and tracks them, after Franco & Boyer,
+//! *Learning Temporally Consistent Rigidities* (CVPR 2011).
+//!
+//! A guided tour, in the order data flows:
+//!
+//! - [`geometry`] — the precision alias, meshes, frames of points, rigid transforms.
+//! - [`synth`] — synthetic capture sessions with known answers (cylinder, dancer).
+//! - [`solver`] — the EM that segments the reference mesh into rigid parts and tracks
+//!   them through a sequence of point clouds. Pure: no I/O, deterministic for a seed.
+//! - [`metrics`] — how results are judged against ground truth (adjusted Rand index,
+//!   vertex and surface error, outlier precision and recall).
+
+pub mod geometry;
+pub mod metrics;
+pub mod solver;
+pub mod synth;

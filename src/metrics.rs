@@ -1,0 +1,1 @@
+//! How results are judged against ground truth.

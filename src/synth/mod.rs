@@ -1,0 +1,1 @@
+//! Synthetic capture sessions with ground truth.
