@@ -11,7 +11,9 @@
 //!   them through a sequence of point clouds. Pure: no I/O, deterministic for a seed.
 //! - [`metrics`] — how results are judged against ground truth (adjusted Rand index,
 //!   vertex and surface error, outlier precision and recall).
+//! - [`evaluation`] — scores a solver run against a synthetic sequence's ground truth.
 
+pub mod evaluation;
 pub mod geometry;
 pub mod metrics;
 pub mod solver;

@@ -1,1 +1,252 @@
-//! The EM solver.
+//! # The rigidity solver: segmentation and tracking by EM
+//!
+//! Franco & Boyer, *Learning Temporally Consistent Rigidities* (CVPR 2011), as restated
+//! in `docs/algorithm.md`. Pure: no I/O, no async, deterministic for a seed whatever the
+//! number of rayon threads. Entry point: [`solve`]; parameters: [`SolverParams`];
+//! results: [`SolverOutput`]; progress and cancellation: [`Observer`].
+//!
+//! ## The model (paper §3)
+//!
+//! A reference mesh with vertices `X_v`, `v ∈ V`, and frames `t` of unordered points
+//! `O_o^t`. `K` rigid parts, each with
+//! - a mixing weight `π_k` and a spatial Gaussian `N(·; μ_k, Σ_k)` over *reference*
+//!   coordinates (eqs. 4–5): where on the mesh the part lies;
+//! - a rigid transform `T_k^t = (R_k^t, t_k^t)` per frame, reference → frame, and an
+//!   isotropic motion noise `σ_k` (eq. 2), by default one σ shared by all parts (§6).
+//!
+//! Every frame also has an outlier rate `α^t`; outliers are uniform in a box of volume
+//! `Vol` (eq. 3). The latent variables are, per vertex, its part (posterior
+//! `β_v(k)`, eq. 12) and, per observation, a pair `(k, v)` — "this point is vertex v
+//! moved by part k" — or the outlier class `∅` (posterior `γ_o^t(k, v)`,
+//! `γ_o^t(∅)`, eqs. 13–14). Each observation carries its own copy of the part choice
+//! (the "tractable model" of §3.3), which is what makes the E-step factorise.
+//!
+//! ## One EM iteration over the window
+//!
+//! - **E-step** ([`estep`], eqs. 12–14, in log space):
+//!   `a_v(k) = log π_k + log N(X_v; μ_k, Σ_k)`, `β_v(k) = softmax_k a_v(k)`;
+//!   `s_o(k, v) = a_v(k) + log((1 − α)/|V|) + log N(O_o; R_k X_v + t_k, σ_k² I)`,
+//!   `s_o(∅) = log α − 2 log Vol`, `γ_o = softmax(s_o)`. Sparse (§5.1): each
+//!   observation keeps its best `neighbors` pairs, found by a k-d tree query over the
+//!   moved positions `R_k X_v + t_k` of the pairs whose `β_v(k)` is not negligible,
+//!   fetching `fetch` candidates and rescoring them with the full `s`.
+//! - **M-step** ([`mstep`], eqs. 16–27): `N_k = Σ_v β_v(k) + Σ γ(k, ·)`,
+//!   `π_k = N_k / Σ_j N_j`; `μ_k, Σ_k` the weighted moments of `X_v` under those
+//!   weights, plus a ridge; `α^t` the mean outlier posterior; `T_k^t` by weighted
+//!   Procrustes ([`procrustes`], eqs. 22–26, reflection-safe); `σ² = Σ γ ‖O − R X − t‖²
+//!   / (3 Σ γ)` (eq. 27 with the factor 3), floored.
+//! - **Log-likelihood** `L = Σ_v logsumexp_k a_v(k) + Σ_{t,o} logsumexp s_o(·)`, recorded
+//!   every iteration; EM stops when its relative change falls below `tolerance`.
+//!
+//! ## Sequences (paper §5.2, [`sequence`])
+//!
+//! Every `frame_step`-th frame enters a window of `window` frames, starting from the
+//! previous frame's transforms (identity for the first); EM runs over the window; the
+//! oldest frame leaves final. π, μ, Σ, σ carry over. The start is k-means++ on the
+//! reference vertices ([`spatial`]).
+//!
+//! ## Where this departs from the paper (see `docs/algorithm.md`)
+//!
+//! - σ is raised to at least σ0 (`sigma_reset` × diagonal) whenever a frame enters.
+//! - A part whose share of a frame's observation mass falls below `starving_ratio` ×
+//!   its share of β takes the rigid motion observed on its own β region (weights
+//!   `β_v(k) Σ_j γ_o(j, v)`) instead of its starved fit.
+//! - A part whose mass `N_k` collapses is re-seeded where the fit is worst, and
+//!   retired (reported in [`SolverOutput::events`]) after
+//!   [`sequence::MAX_RESEEDS`] re-seeds.
+//!
+//! ## Determinism
+//!
+//! Every parallel loop writes to its own output slot or reduces fixed-size chunks in
+//! chunk order; k-d tree ties are broken by pair index; randomness comes from one
+//! ChaCha stream seeded by `seed`. The same inputs give bitwise identical outputs on 1
+//! or N threads.
+
+mod estep;
+mod mstep;
+mod output;
+mod params;
+pub mod procrustes;
+mod sequence;
+pub mod spatial;
+mod state;
+
+use thiserror::Error;
+
+pub use output::{
+    FrameResult, PartEvent, PartEventKind, PartModel, PartStatus, SolverOutput, StopReason,
+};
+pub use params::{CandidateSearch, MAX_FETCH, MAX_NEIGHBORS, SolverParams};
+pub use sequence::MAX_RESEEDS;
+
+use crate::geometry::{Frame, Mesh, Real};
+
+/// Why the solver refused its input or stopped.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SolverError {
+    /// A parameter is out of range.
+    #[error("invalid parameter `{field}`: {message}")]
+    InvalidParameter {
+        /// The field's name, as in [`SolverParams`].
+        field: &'static str,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The reference mesh is unusable.
+    #[error("invalid mesh: {0}")]
+    InvalidMesh(String),
+    /// A frame is unusable.
+    #[error("invalid frame {frame}: {message}")]
+    InvalidFrame {
+        /// Index of the frame in the sequence.
+        frame: usize,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The sequence holds no frame.
+    #[error("the sequence has no frames")]
+    NoFrames,
+    /// The observer asked to stop.
+    #[error("cancelled at frame {frame}, iteration {iteration}")]
+    Cancelled {
+        /// Sequence index of the frame being processed.
+        frame: usize,
+        /// Iteration of its EM.
+        iteration: usize,
+    },
+}
+
+/// Progress reported after every E-step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Sequence index of the frame that entered the window.
+    pub frame_index: usize,
+    /// Processed frames whose EM has finished.
+    pub frames_done: usize,
+    /// Frames that will be processed in all (`ceil(frames / frame_step)`).
+    pub frames_total: usize,
+    /// Iteration of the current frame's EM, from 1.
+    pub iteration: usize,
+    /// Log-likelihood of the window at this iteration.
+    pub log_likelihood: Real,
+}
+
+/// What an observer wants after a progress report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Control {
+    /// Go on.
+    Continue,
+    /// Stop now: [`solve`] returns [`SolverError::Cancelled`].
+    Cancel,
+}
+
+/// Receives progress and may cancel. Called on the solver's thread, once per
+/// iteration: keep it cheap.
+pub trait Observer {
+    /// Called after every E-step.
+    fn on_iteration(&mut self, progress: &Progress) -> Control;
+}
+
+/// An observer that ignores progress and never cancels.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Silent;
+
+impl Observer for Silent {
+    fn on_iteration(&mut self, _: &Progress) -> Control {
+        Control::Continue
+    }
+}
+
+/// An observer from a closure.
+#[derive(Debug, Clone, Copy)]
+pub struct FnObserver<F>(pub F);
+
+impl<F: FnMut(&Progress) -> Control> Observer for FnObserver<F> {
+    fn on_iteration(&mut self, progress: &Progress) -> Control {
+        (self.0)(progress)
+    }
+}
+
+/// Segments `mesh` into rigid parts and tracks them through `frames`.
+///
+/// Runs on the current rayon thread pool (install a pool of the size you want).
+///
+/// # Errors
+/// [`SolverError::InvalidParameter`], [`SolverError::InvalidMesh`],
+/// [`SolverError::InvalidFrame`] or [`SolverError::NoFrames`] for bad input, each
+/// naming what is wrong and where; [`SolverError::Cancelled`] if the observer cancels.
+pub fn solve(
+    mesh: &Mesh,
+    frames: &[Frame],
+    params: &SolverParams,
+    observer: &mut dyn Observer,
+) -> Result<SolverOutput, SolverError> {
+    validate_input(mesh, frames)?;
+    params.validate(mesh.vertices.len())?;
+    let problem = state::Problem::new(&mesh.vertices, frames, params);
+    sequence::run(&problem, observer)
+}
+
+fn validate_input(mesh: &Mesh, frames: &[Frame]) -> Result<(), SolverError> {
+    if mesh.vertices.is_empty() {
+        return Err(SolverError::InvalidMesh("it has no vertices".into()));
+    }
+    if mesh.vertices.len() > u32::MAX as usize {
+        return Err(SolverError::InvalidMesh("more than 2^32 vertices".into()));
+    }
+    if let Some(v) = mesh
+        .vertices
+        .iter()
+        .position(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return Err(SolverError::InvalidMesh(format!(
+            "vertex {v} has a non-finite coordinate"
+        )));
+    }
+    let n = mesh.vertices.len() as u32;
+    if let Some(t) = mesh
+        .triangles
+        .iter()
+        .position(|t| t.iter().any(|i| *i >= n))
+    {
+        return Err(SolverError::InvalidMesh(format!(
+            "triangle {t} refers to a vertex beyond the {n} vertices"
+        )));
+    }
+    if !(mesh.bbox().diagonal() > 0.0) {
+        return Err(SolverError::InvalidMesh(
+            "all vertices coincide (zero bounding box)".into(),
+        ));
+    }
+    if frames.is_empty() {
+        return Err(SolverError::NoFrames);
+    }
+    for (i, f) in frames.iter().enumerate() {
+        if f.points.is_empty() {
+            return Err(SolverError::InvalidFrame {
+                frame: i,
+                message: "it has no points".into(),
+            });
+        }
+        if let Some(p) = f
+            .points
+            .iter()
+            .position(|p| !p.iter().all(|c| c.is_finite()))
+        {
+            return Err(SolverError::InvalidFrame {
+                frame: i,
+                message: format!("point {p} has a non-finite coordinate"),
+            });
+        }
+        if !f.time.is_finite() {
+            return Err(SolverError::InvalidFrame {
+                frame: i,
+                message: "its time is not finite".into(),
+            });
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,322 @@
+//! Solver parameters, their defaults and their validation.
+//!
+//! Defaults come from the paper (§5–§6) where it gives one, and otherwise from the
+//! measurements in `docs/algorithm.md` ("Measured on a prototype").
+
+use serde::{Deserialize, Serialize};
+
+use super::SolverError;
+use crate::geometry::Real;
+
+/// How the sparse γ-tables are filled (paper §5.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CandidateSearch {
+    /// k-nearest-neighbour queries in a k-d tree of moved vertices `R_k X_v + t_k`,
+    /// rebuilt once per iteration and frame (the paper's method).
+    #[default]
+    KdTree,
+    /// Every (part, vertex) pair for every observation: exact, `O(K·|V|)` per
+    /// observation. For tests and small problems only.
+    Dense,
+}
+
+/// Every knob of the EM. Construct with [`SolverParams::default`] and override fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolverParams {
+    /// Number of rigid parts `K`: an over-estimate of the true number (paper §6).
+    /// Default 10, the paper's dancer setting.
+    pub clusters: usize,
+    /// Sliding window size `W` in processed frames (paper §5.2). Default 2: W = 1–3
+    /// changed results by ±0.5 % of the diagonal on the prototype, W = 1 is 2–3× cheaper,
+    /// and the paper's real sequences use 2.
+    pub window: usize,
+    /// Process every `frame_step`-th frame (paper §6.2 keeps observations 5 frames apart
+    /// on real data). Default 1: every frame.
+    pub frame_step: usize,
+    /// Pairs `(k, v)` kept per observation in its γ-table (paper §5.1: 5–10). Default 10:
+    /// 5 loses track on the cylinder observed at its vertices.
+    pub neighbors: usize,
+    /// Pairs fetched from the k-d tree per observation before rescoring with the full
+    /// score and keeping the best `neighbors`. Default 20: fetching twice as many as are
+    /// kept repairs short lists crowded by near-identical moved positions.
+    pub fetch: usize,
+    /// EM iterations per frame entering the window, at most. Default 50.
+    pub max_iterations: usize,
+    /// Convergence threshold on the relative change of the log-likelihood between two
+    /// iterations. Default 1e-4: re-selected candidates make the likelihood jitter, so
+    /// 1e-5 is rarely met.
+    pub tolerance: Real,
+    /// Seed of every random choice (k-means++ start, part re-seeding).
+    pub seed: u64,
+    /// One motion noise σ shared by all parts (paper §6: "best and more stable").
+    /// `false` gives every part its own σ_k. Default `true`.
+    pub shared_variance: bool,
+    /// Outlier rate α a frame starts from when it enters the window, in (0, 1).
+    /// Default 0.1.
+    pub outlier_rate: Real,
+    /// σ is raised to at least this fraction of the bounding-box diagonal whenever a
+    /// frame enters the window. Default 0.05: on exact data σ collapses within a frame and
+    /// the next frame's motion is then hundreds of σ away; 2–10 % behaved the same.
+    pub sigma_reset: Real,
+    /// Floor of σ as a fraction of the diagonal. Default 1e-4.
+    pub sigma_floor: Real,
+    /// A pair `(k, v)` is indexed for the search only when `β_v(k)` reaches this (the
+    /// most likely part of each vertex always is). Default 1e-3: pairs the spatial
+    /// Gaussian rules out carry no weight and crowd useful neighbours out of short lists.
+    pub beta_threshold: Real,
+    /// A part whose share of the observation mass in a frame falls below this fraction of
+    /// its share of β follows the rigid motion observed on its own β region instead of its
+    /// own (starved) fit. Default 0.25; 0 disables the rule.
+    pub starving_ratio: Real,
+    /// Ridge added to every Σ_k, as a fraction of the diagonal (squared). Default 1e-3.
+    pub covariance_ridge: Real,
+    /// Candidate search strategy. Default [`CandidateSearch::KdTree`].
+    pub search: CandidateSearch,
+}
+
+impl Default for SolverParams {
+    fn default() -> Self {
+        Self {
+            clusters: 10,
+            window: 2,
+            frame_step: 1,
+            neighbors: 10,
+            fetch: 20,
+            max_iterations: 50,
+            tolerance: 1e-4,
+            seed: 0,
+            shared_variance: true,
+            outlier_rate: 0.1,
+            sigma_reset: 0.05,
+            sigma_floor: 1e-4,
+            beta_threshold: 1e-3,
+            starving_ratio: 0.25,
+            covariance_ridge: 1e-3,
+            search: CandidateSearch::KdTree,
+        }
+    }
+}
+
+/// The largest `neighbors` accepted.
+pub const MAX_NEIGHBORS: usize = 64;
+/// The largest `fetch` accepted.
+pub const MAX_FETCH: usize = 256;
+
+impl SolverParams {
+    /// Checks every field against its range for a mesh of `vertex_count` vertices.
+    ///
+    /// # Errors
+    /// [`SolverError::InvalidParameter`] naming the first offending field.
+    pub fn validate(&self, vertex_count: usize) -> Result<(), SolverError> {
+        fn bad(field: &'static str, message: String) -> Result<(), SolverError> {
+            Err(SolverError::InvalidParameter { field, message })
+        }
+        if self.clusters < 1 || self.clusters > vertex_count {
+            return bad(
+                "clusters",
+                format!(
+                    "must be between 1 and the vertex count ({vertex_count}), got {}",
+                    self.clusters
+                ),
+            );
+        }
+        if self.clusters > u16::MAX as usize {
+            return bad("clusters", format!("must be at most {}", u16::MAX));
+        }
+        if self.window < 1 {
+            return bad("window", "must be at least 1".into());
+        }
+        if self.frame_step < 1 {
+            return bad("frame_step", "must be at least 1".into());
+        }
+        if !(1..=MAX_NEIGHBORS).contains(&self.neighbors) {
+            return bad(
+                "neighbors",
+                format!(
+                    "must be between 1 and {MAX_NEIGHBORS}, got {}",
+                    self.neighbors
+                ),
+            );
+        }
+        if self.fetch < self.neighbors || self.fetch > MAX_FETCH {
+            return bad(
+                "fetch",
+                format!(
+                    "must be between neighbors ({}) and {MAX_FETCH}, got {}",
+                    self.neighbors, self.fetch
+                ),
+            );
+        }
+        if self.max_iterations < 1 {
+            return bad("max_iterations", "must be at least 1".into());
+        }
+        if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
+            return bad(
+                "tolerance",
+                format!("must be finite and non-negative, got {}", self.tolerance),
+            );
+        }
+        if !(self.outlier_rate > 0.0 && self.outlier_rate < 1.0) {
+            return bad(
+                "outlier_rate",
+                format!(
+                    "must be strictly between 0 and 1, got {}",
+                    self.outlier_rate
+                ),
+            );
+        }
+        for (field, value) in [
+            ("sigma_reset", self.sigma_reset),
+            ("sigma_floor", self.sigma_floor),
+            ("covariance_ridge", self.covariance_ridge),
+        ] {
+            if !(value.is_finite() && value > 0.0 && value < 1.0) {
+                return bad(
+                    field,
+                    format!(
+                        "must be strictly between 0 and 1 (a fraction of the diagonal), got {value}"
+                    ),
+                );
+            }
+        }
+        if self.sigma_floor > self.sigma_reset {
+            return bad(
+                "sigma_floor",
+                format!(
+                    "must not exceed sigma_reset ({}), got {}",
+                    self.sigma_reset, self.sigma_floor
+                ),
+            );
+        }
+        if !(self.beta_threshold.is_finite() && (0.0..1.0).contains(&self.beta_threshold)) {
+            return bad(
+                "beta_threshold",
+                format!("must be in [0, 1), got {}", self.beta_threshold),
+            );
+        }
+        if !(self.starving_ratio.is_finite() && (0.0..=1.0).contains(&self.starving_ratio)) {
+            return bad(
+                "starving_ratio",
+                format!("must be in [0, 1], got {}", self.starving_ratio),
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(p: &SolverParams, v: usize) -> Option<&'static str> {
+        match p.validate(v) {
+            Err(SolverError::InvalidParameter { field, .. }) => Some(field),
+            _ => None,
+        }
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        assert_eq!(field_of(&SolverParams::default(), 100), None);
+    }
+
+    #[test]
+    fn each_error_names_its_field() {
+        let d = SolverParams::default;
+        let cases: Vec<(SolverParams, &str)> = vec![
+            (SolverParams { clusters: 0, ..d() }, "clusters"),
+            (
+                SolverParams {
+                    clusters: 101,
+                    ..d()
+                },
+                "clusters",
+            ),
+            (SolverParams { window: 0, ..d() }, "window"),
+            (
+                SolverParams {
+                    frame_step: 0,
+                    ..d()
+                },
+                "frame_step",
+            ),
+            (
+                SolverParams {
+                    neighbors: 0,
+                    ..d()
+                },
+                "neighbors",
+            ),
+            (
+                SolverParams {
+                    neighbors: 65,
+                    fetch: 100,
+                    ..d()
+                },
+                "neighbors",
+            ),
+            (SolverParams { fetch: 5, ..d() }, "fetch"),
+            (
+                SolverParams {
+                    max_iterations: 0,
+                    ..d()
+                },
+                "max_iterations",
+            ),
+            (
+                SolverParams {
+                    tolerance: Real::NAN,
+                    ..d()
+                },
+                "tolerance",
+            ),
+            (
+                SolverParams {
+                    outlier_rate: 0.0,
+                    ..d()
+                },
+                "outlier_rate",
+            ),
+            (
+                SolverParams {
+                    outlier_rate: 1.0,
+                    ..d()
+                },
+                "outlier_rate",
+            ),
+            (
+                SolverParams {
+                    sigma_reset: -1.0,
+                    ..d()
+                },
+                "sigma_reset",
+            ),
+            (
+                SolverParams {
+                    sigma_floor: 0.5,
+                    ..d()
+                },
+                "sigma_floor",
+            ),
+            (
+                SolverParams {
+                    beta_threshold: 1.0,
+                    ..d()
+                },
+                "beta_threshold",
+            ),
+            (
+                SolverParams {
+                    starving_ratio: 2.0,
+                    ..d()
+                },
+                "starving_ratio",
+            ),
+        ];
+        for (p, field) in cases {
+            assert_eq!(field_of(&p, 100), Some(field), "{p:?}");
+        }
+    }
+}

@@ -1,0 +1,391 @@
+//! The sequence driver (paper §5.2): frames enter a sliding window of W processed
+//! frames, EM runs jointly over the window, the oldest frame leaves final.
+//!
+//! Two fixes from `docs/algorithm.md` live here: σ is re-inflated to at least σ0
+//! whenever a frame enters, and a part whose weight collapses is re-seeded where the
+//! fit is worst (or retired after [`MAX_RESEEDS`]).
+
+use std::collections::VecDeque;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::estep::{Gamma, Spatial, argmax, e_step_frame, rotations};
+use super::mstep::{DEAD_MASS, m_step};
+use super::output::{
+    FrameResult, PartEvent, PartEventKind, PartModel, PartStatus, SolverOutput, StopReason,
+};
+use super::spatial::{SpatialGaussian, kmeans_pp, log_sum_exp, weighted_gaussian};
+use super::state::{Model, Problem, WindowFrame};
+use super::{Control, Observer, Progress, SolverError};
+use crate::geometry::{Mat3, Real, RigidTransform, Vec3};
+
+/// Times a part may be re-seeded before it is retired.
+pub const MAX_RESEEDS: u32 = 3;
+/// Lloyd iterations after the k-means++ seeding.
+const LLOYD_ITERATIONS: usize = 10;
+
+/// The initial model: k-means++ on the reference vertices, one Gaussian per cluster,
+/// π from the cluster sizes, σ = σ0.
+pub(crate) fn initial_model(prob: &Problem, rng: &mut ChaCha8Rng) -> Model {
+    let k = prob.k;
+    let labels = kmeans_pp(prob.x, k, LLOYD_ITERATIONS, rng);
+    let mut gauss = Vec::with_capacity(k);
+    let mut log_pi = Vec::with_capacity(k);
+    for j in 0..k {
+        let w: Vec<Real> = labels
+            .iter()
+            .map(|l| if *l == j { 1.0 } else { 0.0 })
+            .collect();
+        let (mean, cov) =
+            weighted_gaussian(prob.x, &w, prob.ridge2()).expect("k-means leaves no cluster empty");
+        gauss.push(SpatialGaussian::new(mean, cov));
+        log_pi.push((w.iter().sum::<Real>() / prob.x.len() as Real).ln());
+    }
+    Model {
+        log_pi,
+        gauss,
+        sigma2: vec![prob.sigma2_reset(); k],
+        retired: vec![false; k],
+        reseeds: vec![0; k],
+    }
+}
+
+/// A frame that left the window, before the final β is known.
+struct Finalized {
+    transforms: Vec<RigidTransform>,
+    sigma: Real,
+    alpha: Real,
+    rms: Real,
+    outlier_probability: Vec<Real>,
+    vertex_of_observation: Vec<Option<u32>>,
+}
+
+/// The EM run of a frame entering the window.
+struct EntryRun {
+    iterations: usize,
+    stop_reason: StopReason,
+    log_likelihood: Real,
+    trace: Vec<Real>,
+}
+
+/// Runs the whole sequence.
+pub(crate) fn run(
+    prob: &Problem,
+    observer: &mut dyn Observer,
+) -> Result<SolverOutput, SolverError> {
+    let params = prob.params;
+    let k = prob.k;
+    let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
+    let mut model = initial_model(prob, &mut rng);
+    let processed: Vec<usize> = (0..prob.frames.len()).step_by(params.frame_step).collect();
+    let total = processed.len();
+    let mut window: VecDeque<WindowFrame> = VecDeque::with_capacity(params.window + 1);
+    let mut finalized: Vec<Option<Finalized>> = (0..total).map(|_| None).collect();
+    let mut runs: Vec<Option<EntryRun>> = (0..total).map(|_| None).collect();
+    let mut events = Vec::new();
+
+    for (ordinal, &index) in processed.iter().enumerate() {
+        let transforms = window
+            .back()
+            .map(|f| f.transforms.clone())
+            .unwrap_or_else(|| vec![RigidTransform::identity(); k]);
+        if window.len() == params.window {
+            let leaving = window.pop_front().expect("window is full");
+            finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving));
+        }
+        window.push_back(WindowFrame {
+            index,
+            ordinal,
+            transforms,
+            alpha: params.outlier_rate,
+        });
+        // Fix 1: on exact data σ collapses within a frame; the next frame's motion is
+        // then hundreds of σ away. Re-inflate it on entry and let EM shrink it again.
+        let reset = prob.sigma2_reset();
+        model.sigma2.iter_mut().for_each(|s| *s = s.max(reset));
+
+        let mut trace = Vec::with_capacity(params.max_iterations);
+        let mut stop_reason = StopReason::MaxIterations;
+        for iteration in 0..params.max_iterations {
+            let spatial = Spatial::compute(prob, &model);
+            let gammas: Vec<Gamma> = window
+                .iter()
+                .map(|f| e_step_frame(prob, &model, &spatial, f))
+                .collect();
+            let ll = spatial.log_likelihood + gammas.iter().map(|g| g.log_likelihood).sum::<Real>();
+            trace.push(ll);
+            let progress = Progress {
+                frame_index: index,
+                frames_done: ordinal,
+                frames_total: total,
+                iteration: iteration + 1,
+                log_likelihood: ll,
+            };
+            if observer.on_iteration(&progress) == Control::Cancel {
+                return Err(SolverError::Cancelled {
+                    frame: index,
+                    iteration: iteration + 1,
+                });
+            }
+            if iteration > 0 {
+                let prev = trace[trace.len() - 2];
+                let change = ((ll - prev) / prev.abs().max(Real::MIN_POSITIVE)).abs();
+                if change < params.tolerance {
+                    stop_reason = StopReason::Converged { change };
+                    break;
+                }
+            }
+            let report = m_step(
+                prob,
+                &mut model,
+                &spatial,
+                window.make_contiguous(),
+                &gammas,
+            );
+            handle_dead_parts(
+                prob,
+                &mut model,
+                &spatial,
+                &mut window,
+                gammas.last().expect("window is not empty"),
+                &report.mass,
+                &mut rng,
+                &mut events,
+            );
+        }
+        runs[ordinal] = Some(EntryRun {
+            iterations: trace.len(),
+            stop_reason,
+            log_likelihood: *trace.last().expect("at least one iteration"),
+            trace,
+        });
+    }
+    while let Some(leaving) = window.pop_front() {
+        finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving));
+    }
+
+    let spatial = Spatial::compute(prob, &model);
+    let frames = processed
+        .iter()
+        .zip(finalized)
+        .zip(runs)
+        .map(|((&index, fin), run)| {
+            let fin = fin.expect("every processed frame is finalized");
+            let run = run.expect("every processed frame ran");
+            FrameResult {
+                index,
+                time: prob.frames[index].time,
+                deformed: deform(prob, &spatial, &fin.transforms),
+                transforms: fin.transforms,
+                sigma: fin.sigma,
+                outlier_rate: fin.alpha,
+                iterations: run.iterations,
+                stop_reason: run.stop_reason,
+                log_likelihood: run.log_likelihood,
+                log_likelihood_trace: run.trace,
+                rms: fin.rms,
+                outlier_probability: fin.outlier_probability,
+                vertex_of_observation: fin.vertex_of_observation,
+            }
+        })
+        .collect();
+    let parts = (0..k)
+        .map(|j| PartModel {
+            weight: if model.retired[j] {
+                0.0
+            } else {
+                model.log_pi[j].exp()
+            },
+            mean: model.gauss[j].mean,
+            covariance: model.gauss[j].covariance,
+            sigma: model.sigma2[j].sqrt(),
+            status: if model.retired[j] {
+                PartStatus::Retired
+            } else {
+                PartStatus::Active
+            },
+            reseeds: model.reseeds[j],
+        })
+        .collect();
+    Ok(SolverOutput {
+        vertex_count: prob.x.len(),
+        clusters: k,
+        parts,
+        beta: spatial.beta,
+        frames,
+        events,
+    })
+}
+
+/// Linear blend skinning with β: `Y_v = Σ_k β_v(k) (R_k X_v + t_k)`.
+fn deform(prob: &Problem, spatial: &Spatial, transforms: &[RigidTransform]) -> Vec<Vec3> {
+    let k = prob.k;
+    let rot: Vec<Mat3> = transforms.iter().map(|t| t.matrix()).collect();
+    prob.x
+        .iter()
+        .enumerate()
+        .map(|(v, x)| {
+            let row = spatial.beta_row(v, k);
+            (0..k)
+                .filter(|j| row[*j] > 0.0)
+                .map(|j| row[j] * (rot[j] * x + transforms[j].translation))
+                .sum()
+        })
+        .collect()
+}
+
+/// The outputs of a frame leaving the window, from a last E-step with the current model.
+fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> Finalized {
+    let spatial = Spatial::compute(prob, model);
+    let gamma = e_step_frame(prob, model, &spatial, frame);
+    let rot = rotations(frame);
+    let points = &prob.frames[frame.index].points;
+    let mut vertex_of_observation = Vec::with_capacity(points.len());
+    let (mut sq, mut w_sum) = (0.0, 0.0);
+    for (o, obs) in points.iter().enumerate() {
+        let mut expected = Vec3::zeros();
+        let mut mass = 0.0;
+        let mut best: Option<(u32, Real)> = None;
+        let entries: Vec<(usize, Real)> = gamma.entries(o).collect();
+        for (p, g) in &entries {
+            let (v, j) = spatial.candidates[*p];
+            let moved =
+                rot[j as usize] * prob.x[v as usize] + frame.transforms[j as usize].translation;
+            expected += *g * moved;
+            mass += g;
+            // γ summed over the parts that propose the same vertex.
+            let on_vertex: Real = entries
+                .iter()
+                .filter(|(q, _)| spatial.candidates[*q].0 == v)
+                .map(|(_, g)| g)
+                .sum();
+            if best.is_none_or(|(bv, bg)| on_vertex > bg || (on_vertex == bg && v < bv)) {
+                best = Some((v, on_vertex));
+            }
+        }
+        vertex_of_observation.push(best.map(|b| b.0));
+        if mass > 0.0 {
+            let w = 1.0 - gamma.outlier[o];
+            sq += w * (obs - expected / mass).norm_squared();
+            w_sum += w;
+        }
+    }
+    let sigma = if prob.params.shared_variance {
+        model.sigma2[0].sqrt()
+    } else {
+        let active = (0..prob.k).filter(|j| !model.retired[*j]);
+        active
+            .map(|j| model.log_pi[j].exp() * model.sigma2[j])
+            .sum::<Real>()
+            .sqrt()
+    };
+    Finalized {
+        transforms: frame.transforms.clone(),
+        sigma,
+        alpha: frame.alpha,
+        rms: if w_sum > 0.0 {
+            (sq / w_sum).sqrt()
+        } else {
+            0.0
+        },
+        outlier_probability: gamma.outlier,
+        vertex_of_observation,
+    }
+}
+
+/// Re-seeds (or retires) every part whose mass `N_k` collapsed in the last M-step.
+#[allow(clippy::too_many_arguments)]
+fn handle_dead_parts(
+    prob: &Problem,
+    model: &mut Model,
+    spatial: &Spatial,
+    window: &mut VecDeque<WindowFrame>,
+    newest_gamma: &Gamma,
+    mass: &[Real],
+    rng: &mut ChaCha8Rng,
+    events: &mut Vec<PartEvent>,
+) {
+    let k = prob.k;
+    let frame_index = window.back().expect("window is not empty").index;
+    for j in 0..k {
+        if model.retired[j] || mass[j] > DEAD_MASS {
+            continue;
+        }
+        let active = (0..k).filter(|i| !model.retired[*i]).count();
+        if model.reseeds[j] >= MAX_RESEEDS && active > 1 {
+            model.retired[j] = true;
+            model.log_pi[j] = Real::NEG_INFINITY;
+            events.push(PartEvent {
+                frame: frame_index,
+                part: j,
+                kind: PartEventKind::Retired,
+            });
+        } else {
+            let vertex = worst_fit_vertex(
+                prob,
+                spatial,
+                window.back().expect("not empty"),
+                newest_gamma,
+            )
+            .unwrap_or_else(|| rng.random_range(0..prob.x.len()));
+            let owner = {
+                let row = spatial.beta_row(vertex, k);
+                let mut masked = row.to_vec();
+                masked[j] = Real::NEG_INFINITY;
+                argmax(&masked)
+            };
+            let spread = (0.05 * prob.diag).powi(2);
+            model.gauss[j] = SpatialGaussian::new(prob.x[vertex], Mat3::identity() * spread);
+            model.log_pi[j] = (1.0 / k as Real).ln();
+            model.sigma2[j] = model.sigma2[owner];
+            for f in window.iter_mut() {
+                f.transforms[j] = f.transforms[owner];
+            }
+            model.reseeds[j] += 1;
+            events.push(PartEvent {
+                frame: frame_index,
+                part: j,
+                kind: PartEventKind::Reseeded { vertex },
+            });
+        }
+        // Keep Σ π = 1 over the active parts.
+        let norm = log_sum_exp(model.log_pi.iter().copied());
+        model.log_pi.iter_mut().for_each(|l| *l -= norm);
+    }
+}
+
+/// The most likely vertex of the inlier observation that the model explains worst:
+/// the largest `(1 − γ(∅)) ‖O − E[model position]‖²` in the newest frame.
+fn worst_fit_vertex(
+    prob: &Problem,
+    spatial: &Spatial,
+    frame: &WindowFrame,
+    gamma: &Gamma,
+) -> Option<usize> {
+    let rot = rotations(frame);
+    let points = &prob.frames[frame.index].points;
+    let mut worst: Option<(usize, Real)> = None;
+    for (o, obs) in points.iter().enumerate() {
+        let mut expected = Vec3::zeros();
+        let mut mass = 0.0;
+        let mut best = (0usize, Real::NEG_INFINITY);
+        for (p, g) in gamma.entries(o) {
+            let (v, j) = spatial.candidates[p];
+            expected += g
+                * (rot[j as usize] * prob.x[v as usize] + frame.transforms[j as usize].translation);
+            mass += g;
+            if g > best.1 {
+                best = (v as usize, g);
+            }
+        }
+        if mass <= 0.0 {
+            continue;
+        }
+        let score = (1.0 - gamma.outlier[o]) * (obs - expected / mass).norm_squared();
+        if worst.is_none_or(|(_, s)| score > s) {
+            worst = Some((best.0, score));
+        }
+    }
+    worst.map(|w| w.0)
+}

@@ -1,0 +1,324 @@
+//! Unit tests of the EM on a small two-part problem with a known answer.
+
+use nalgebra::UnitQuaternion;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::estep::{Spatial, e_step_frame};
+use super::sequence::initial_model;
+use super::state::{Problem, WindowFrame};
+use super::*;
+use crate::geometry::{Frame, Mesh, RigidTransform, Vec3};
+
+/// A 2 × 0.4 × 0.4 bar sampled on a grid; the half with x > 0 hinges about the
+/// y-axis through the origin by `angle_per_frame` per frame.
+fn hinged_bar(frames: usize, angle_per_frame: Real, seed: u64) -> (Mesh, Vec<Frame>, Vec<usize>) {
+    let mut vertices = Vec::new();
+    for i in 0..20 {
+        for j in 0..4 {
+            for l in 0..4 {
+                let x = -1.0 + 2.0 * i as Real / 19.0;
+                let y = -0.2 + 0.4 * j as Real / 3.0;
+                let z = -0.2 + 0.4 * l as Real / 3.0;
+                vertices.push(Vec3::new(x, y, z));
+            }
+        }
+    }
+    let labels: Vec<usize> = vertices.iter().map(|v| usize::from(v.x > 0.0)).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let frames = (0..frames)
+        .map(|t| {
+            let r = RigidTransform {
+                rotation: UnitQuaternion::from_euler_angles(0.0, angle_per_frame * t as Real, 0.0),
+                translation: Vec3::zeros(),
+            };
+            let mut points: Vec<Vec3> = vertices
+                .iter()
+                .zip(&labels)
+                .map(|(v, l)| if *l == 1 { r.apply(v) } else { *v })
+                .collect();
+            points.shuffle(&mut rng);
+            points.truncate(200);
+            Frame {
+                time: t as Real / 30.0,
+                points,
+            }
+        })
+        .collect();
+    let mesh = Mesh {
+        vertices,
+        triangles: vec![],
+    };
+    (mesh, frames, labels)
+}
+
+fn small_params() -> SolverParams {
+    SolverParams {
+        clusters: 2,
+        window: 2,
+        max_iterations: 30,
+        ..SolverParams::default()
+    }
+}
+
+#[test]
+fn beta_rows_sum_to_one() {
+    let (mesh, frames, _) = hinged_bar(4, 0.1, 1);
+    let out = solve(&mesh, &frames, &small_params(), &mut Silent).unwrap();
+    for v in 0..out.vertex_count {
+        let s: Real = out.beta_row(v).iter().sum();
+        assert!((s - 1.0).abs() < 1e-12, "row {v} sums to {s}");
+    }
+    for f in &out.frames {
+        for t in &f.transforms {
+            assert!((t.rotation.norm() - 1.0).abs() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn hinged_bar_is_segmented_and_tracked() {
+    let (mesh, frames, labels) = hinged_bar(8, 0.08, 2);
+    let out = solve(&mesh, &frames, &small_params(), &mut Silent).unwrap();
+    let ari = crate::metrics::adjusted_rand_index(&out.labels(), &labels);
+    assert!(ari > 0.95, "ARI {ari}");
+    let last = out.frames.last().unwrap();
+    let truth = RigidTransform {
+        rotation: UnitQuaternion::from_euler_angles(0.0, 0.08 * 7.0, 0.0),
+        translation: Vec3::zeros(),
+    };
+    for (v, l) in labels.iter().enumerate() {
+        let expected = if *l == 1 {
+            truth.apply(&mesh.vertices[v])
+        } else {
+            mesh.vertices[v]
+        };
+        let moved = last.transforms[out.labels()[v]].apply(&mesh.vertices[v]);
+        assert!(
+            (moved - expected).norm() < 1e-3,
+            "vertex {v} off by {}",
+            (moved - expected).norm()
+        );
+    }
+}
+
+/// One E-step of both kinds on the same state.
+fn both_e_steps(
+    mesh: &Mesh,
+    frames: &[Frame],
+) -> (
+    (Spatial, super::estep::Gamma),
+    (Spatial, super::estep::Gamma),
+) {
+    let run = |search| {
+        let params = SolverParams {
+            search,
+            neighbors: 10,
+            fetch: 40,
+            ..small_params()
+        };
+        let prob = Problem::new(&mesh.vertices, frames, &params);
+        let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(3));
+        // A σ comparable to the vertex spacing: the sparse tables must then hold almost
+        // all of the mass.
+        model.sigma2.iter_mut().for_each(|s| *s = 0.03 * 0.03);
+        let frame = WindowFrame {
+            index: 1,
+            ordinal: 0,
+            transforms: vec![RigidTransform::identity(); 2],
+            alpha: 0.1,
+        };
+        let spatial = Spatial::compute(&prob, &model);
+        let gamma = e_step_frame(&prob, &model, &spatial, &frame);
+        (spatial, gamma)
+    };
+    (run(CandidateSearch::KdTree), run(CandidateSearch::Dense))
+}
+
+#[test]
+fn sparse_and_dense_e_steps_agree() {
+    let (mesh, frames, _) = hinged_bar(2, 0.05, 4);
+    let ((ss, sg), (ds, dg)) = both_e_steps(&mesh, &frames);
+    let ll_s = ss.log_likelihood + sg.log_likelihood;
+    let ll_d = ds.log_likelihood + dg.log_likelihood;
+    assert!(
+        ((ll_s - ll_d) / ll_d).abs() < 1e-3,
+        "sparse {ll_s} vs dense {ll_d}"
+    );
+    for o in 0..dg.count.len() {
+        let sparse: Vec<(u32, u32)> = sg.entries(o).map(|(p, _)| ss.candidates[p]).collect();
+        for (p, g) in dg.entries(o) {
+            if g > 0.01 {
+                assert!(
+                    sparse.contains(&ds.candidates[p]),
+                    "observation {o}: dense pair {:?} with γ {g} missing from the sparse table",
+                    ds.candidates[p]
+                );
+            }
+        }
+        assert!((sg.outlier[o] - dg.outlier[o]).abs() < 1e-2);
+    }
+}
+
+#[test]
+fn dense_em_never_decreases_the_log_likelihood() {
+    let (mesh, frames, _) = hinged_bar(4, 0.06, 5);
+    let params = SolverParams {
+        search: CandidateSearch::Dense,
+        // The rules that step outside EM (starving parts) and the ridge bend the
+        // monotonicity guarantee; switch them off to check the EM itself.
+        starving_ratio: 0.0,
+        covariance_ridge: 1e-9,
+        tolerance: 0.0,
+        max_iterations: 15,
+        ..small_params()
+    };
+    let out = solve(&mesh, &frames, &params, &mut Silent).unwrap();
+    for f in &out.frames {
+        for w in f.log_likelihood_trace.windows(2) {
+            assert!(
+                w[1] >= w[0] - 1e-9 * w[0].abs(),
+                "frame {}: log-likelihood fell from {} to {}",
+                f.index,
+                w[0],
+                w[1]
+            );
+        }
+    }
+}
+
+#[test]
+fn same_seed_same_output_on_one_and_two_threads() {
+    let (mesh, frames, _) = hinged_bar(5, 0.08, 6);
+    let params = small_params();
+    let run = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| solve(&mesh, &frames, &params, &mut Silent).unwrap())
+    };
+    let one = run(1);
+    let two = run(2);
+    assert_eq!(one, two, "outputs differ between 1 and 2 threads");
+    let other_seed = solve(
+        &mesh,
+        &frames,
+        &SolverParams {
+            seed: 99,
+            ..params.clone()
+        },
+        &mut Silent,
+    )
+    .unwrap();
+    assert_eq!(other_seed.frames.len(), one.frames.len());
+}
+
+#[test]
+fn observer_sees_progress_and_can_cancel() {
+    let (mesh, frames, _) = hinged_bar(4, 0.05, 7);
+    let mut seen = Vec::new();
+    let result = solve(
+        &mesh,
+        &frames,
+        &small_params(),
+        &mut FnObserver(|p: &Progress| {
+            seen.push(*p);
+            if p.frames_done == 2 {
+                Control::Cancel
+            } else {
+                Control::Continue
+            }
+        }),
+    );
+    assert_eq!(
+        result,
+        Err(SolverError::Cancelled {
+            frame: 2,
+            iteration: 1
+        })
+    );
+    assert!(seen.iter().all(|p| p.frames_total == 4));
+    assert!(seen.iter().any(|p| p.frame_index == 1 && p.iteration > 1));
+}
+
+#[test]
+fn frame_step_and_window_select_frames() {
+    let (mesh, frames, _) = hinged_bar(7, 0.03, 8);
+    let params = SolverParams {
+        frame_step: 3,
+        window: 1,
+        ..small_params()
+    };
+    let out = solve(&mesh, &frames, &params, &mut Silent).unwrap();
+    let indices: Vec<usize> = out.frames.iter().map(|f| f.index).collect();
+    assert_eq!(indices, vec![0, 3, 6]);
+    assert_eq!(out.frames[0].transforms.len(), 2);
+    assert_eq!(
+        out.frames[1].outlier_probability.len(),
+        frames[3].points.len()
+    );
+}
+
+#[test]
+fn bad_input_is_refused_with_its_location() {
+    let (mesh, mut frames, _) = hinged_bar(3, 0.05, 9);
+    frames[2].points[5].y = Real::NAN;
+    let err = solve(&mesh, &frames, &small_params(), &mut Silent).unwrap_err();
+    assert_eq!(
+        err,
+        SolverError::InvalidFrame {
+            frame: 2,
+            message: "point 5 has a non-finite coordinate".into()
+        }
+    );
+    frames[2].points.clear();
+    assert!(matches!(
+        solve(&mesh, &frames, &small_params(), &mut Silent),
+        Err(SolverError::InvalidFrame { frame: 2, .. })
+    ));
+    assert_eq!(
+        solve(&mesh, &[], &small_params(), &mut Silent),
+        Err(SolverError::NoFrames)
+    );
+    let too_many = SolverParams {
+        clusters: mesh.vertices.len() + 1,
+        ..small_params()
+    };
+    assert!(matches!(
+        solve(&mesh, &frames[..1], &too_many, &mut Silent),
+        Err(SolverError::InvalidParameter {
+            field: "clusters",
+            ..
+        })
+    ));
+}
+
+#[test]
+fn a_part_with_nothing_to_explain_never_produces_nan() {
+    // Many more parts than the data supports, one frame with a few random outliers.
+    let (mesh, mut frames, _) = hinged_bar(3, 0.05, 10);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for f in &mut frames {
+        for _ in 0..20 {
+            f.points.push(Vec3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ));
+        }
+    }
+    let params = SolverParams {
+        clusters: 40,
+        ..small_params()
+    };
+    let out = solve(&mesh, &frames, &params, &mut Silent).unwrap();
+    assert!(out.beta.iter().all(|b| b.is_finite()));
+    for f in &out.frames {
+        assert!(f.sigma.is_finite() && f.rms.is_finite() && f.log_likelihood.is_finite());
+        assert!(f.deformed.iter().all(|p| p.iter().all(|c| c.is_finite())));
+    }
+    let weights: Real = out.parts.iter().map(|p| p.weight).sum();
+    assert!((weights - 1.0).abs() < 1e-9);
+}
