@@ -1,1 +1,157 @@
-fn main() {}
+//! The `rigidity` command line. Thin: parses arguments and calls into the library.
+//!
+//! ```text
+//! rigidity evaluate cylinder --clusters 3 --window 3
+//! rigidity evaluate cylinder --noise 0.005 --outliers 0.2 --keep 0.6
+//! rigidity evaluate dancer --clusters 13 --window 2 --json out.json
+//! ```
+
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use rigidity::evaluation::evaluate;
+use rigidity::solver::{Silent, SolverParams, solve};
+use rigidity::synth::{SynthOptions, cylinder, dancer};
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "Learns the rigid parts of a moving object and tracks them"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Solve a synthetic sequence and score the result against its ground truth.
+    Evaluate(EvaluateArgs),
+}
+
+/// Options of `rigidity evaluate` (solver defaults unless given).
+#[derive(clap::Args, Debug)]
+struct EvaluateArgs {
+    /// `cylinder` (the paper's §6.1) or `dancer` (a 13-part figure, 200 frames).
+    dataset: String,
+    /// Number of parts K.
+    #[arg(long, default_value_t = 3)]
+    clusters: usize,
+    /// Sliding window W.
+    #[arg(long, default_value_t = 3)]
+    window: usize,
+    /// Point noise, fraction of the diagonal.
+    #[arg(long, default_value_t = 0.0)]
+    noise: f64,
+    /// Fraction of each frame's points that are outliers.
+    #[arg(long, default_value_t = 0.0)]
+    outliers: f64,
+    /// Fraction of the vertices observed per frame.
+    #[arg(long, default_value_t = 1.0)]
+    keep: f64,
+    /// Exact number of inlier points per frame.
+    #[arg(long)]
+    points: Option<usize>,
+    /// Sample points on the surface instead of at vertices.
+    #[arg(long)]
+    surface: bool,
+    /// Seed of the data and of the solver.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Only the first N frames.
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Pairs kept per observation.
+    #[arg(long)]
+    neighbors: Option<usize>,
+    /// Pairs fetched from the k-d tree per observation.
+    #[arg(long)]
+    fetch: Option<usize>,
+    /// Starving-part ratio (0 disables the rule).
+    #[arg(long)]
+    starving: Option<f64>,
+    /// σ reset on frame entry, fraction of the diagonal.
+    #[arg(long)]
+    sigma_reset: Option<f64>,
+    /// Covariance ridge, fraction of the diagonal.
+    #[arg(long)]
+    ridge: Option<f64>,
+    /// EM iterations per frame, at most.
+    #[arg(long)]
+    max_iterations: Option<usize>,
+    /// One σ per part instead of a shared one.
+    #[arg(long)]
+    per_part_sigma: bool,
+    /// Also write the scores as JSON to this file.
+    #[arg(long)]
+    json: Option<std::path::PathBuf>,
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Evaluate(a) => run_evaluate(&a),
+    }
+}
+
+fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
+    let opts = SynthOptions {
+        noise: a.noise,
+        outliers: a.outliers,
+        keep: a.keep,
+        points_per_frame: a.points,
+        surface_sampling: a.surface,
+        seed: a.seed,
+        ..SynthOptions::default()
+    };
+    if !((0.0..1.0).contains(&a.outliers) && a.keep > 0.0 && a.keep <= 1.0) {
+        bail!("--outliers must be in [0, 1) and --keep in (0, 1]");
+    }
+    let mut seq = match a.dataset.as_str() {
+        "cylinder" => cylinder(&opts),
+        "dancer" => dancer(&opts),
+        other => bail!("unknown dataset `{other}` (expected `cylinder` or `dancer`)"),
+    };
+    if let Some(n) = a.frames {
+        seq.frames.truncate(n.max(1));
+    }
+    let d = SolverParams::default();
+    let params = SolverParams {
+        clusters: a.clusters,
+        window: a.window,
+        seed: a.seed,
+        neighbors: a.neighbors.unwrap_or(d.neighbors),
+        fetch: a.fetch.unwrap_or(d.fetch),
+        starving_ratio: a.starving.unwrap_or(d.starving_ratio),
+        sigma_reset: a.sigma_reset.unwrap_or(d.sigma_reset),
+        covariance_ridge: a.ridge.unwrap_or(d.covariance_ridge),
+        max_iterations: a.max_iterations.unwrap_or(d.max_iterations),
+        shared_variance: !a.per_part_sigma,
+        ..d
+    };
+    let start = Instant::now();
+    let out = solve(&seq.mesh, &seq.frames, &params, &mut Silent)?;
+    let secs = start.elapsed().as_secs_f64();
+    let eval = evaluate(&seq, &out);
+    print!("{}", eval.table());
+    let iterations: usize = out.frames.iter().map(|f| f.iterations).sum();
+    println!(
+        "{} vertices, {} frames, {iterations} iterations, {secs:.2} s ({:.2} ms/iteration); first tracking failure: {:?}; part events: {}",
+        seq.mesh.vertices.len(),
+        out.frames.len(),
+        1e3 * secs / iterations.max(1) as f64,
+        eval.first_failure(),
+        out.events.len()
+    );
+    let purity: Vec<String> = eval
+        .purity
+        .iter()
+        .map(|(l, p)| format!("{l}:{p:.3}"))
+        .collect();
+    println!("purity of each learned part: {}", purity.join(" "));
+    if let Some(path) = &a.json {
+        let json = serde_json::to_string_pretty(&eval)?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}

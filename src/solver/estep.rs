@@ -6,7 +6,7 @@
 //! - [`e_step_frame`] fills one frame's γ-tables (eqs. 13–14): for every observation
 //!   the best pairs `(k, v)` by the full score
 //!   `s = a_v(k) + log((1 − α)/|V|) + log N(O; R_k X_v + t_k, σ_k² I)`, plus the
-//!   outlier class `s(∅) = log α − 2 log Vol`, normalised by log-sum-exp.
+//!   outlier class `s(∅) = log α − log Vol_ref − log Vol_obs^t`, normalised by log-sum-exp.
 
 use std::num::NonZero;
 
@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use super::params::CandidateSearch;
 use super::spatial::{log_isotropic, log_sum_exp};
 use super::state::{Model, Problem, WindowFrame};
-use crate::geometry::{Mat3, Real, Vec3};
+use crate::geometry::{Mat3, Real, RigidTransform, Vec3};
 
 /// Search radius of the k-d tree queries, in σ.
 const SEARCH_RADIUS: Real = 8.0;
@@ -125,8 +125,8 @@ pub(crate) struct Gamma {
     pub stride: usize,
     /// Pairs kept per observation (≤ stride).
     pub count: Vec<u32>,
-    /// Index into [`Spatial::candidates`] per slot.
-    pub pair: Vec<u32>,
+    /// The pair `(v, k)` of every slot.
+    pub pair: Vec<(u32, u32)>,
     /// γ per slot.
     pub gamma: Vec<Real>,
     /// `γ_o(∅)` per observation.
@@ -136,15 +136,15 @@ pub(crate) struct Gamma {
 }
 
 impl Gamma {
-    /// Slots `(pair, γ)` of observation `o`.
+    /// Slots `((v, k), γ)` of observation `o`.
     #[inline]
-    pub fn entries(&self, o: usize) -> impl Iterator<Item = (usize, Real)> + '_ {
+    pub fn entries(&self, o: usize) -> impl Iterator<Item = ((usize, usize), Real)> + '_ {
         let start = o * self.stride;
         let n = self.count[o] as usize;
         self.pair[start..start + n]
             .iter()
             .zip(&self.gamma[start..start + n])
-            .map(|(p, g)| (*p as usize, *g))
+            .map(|((v, k), g)| ((*v as usize, *k as usize), *g))
     }
 }
 
@@ -154,31 +154,130 @@ pub(crate) fn rotations(frame: &WindowFrame) -> Vec<Mat3> {
 }
 
 /// Moved positions `R_k X_v + t_k` of the candidate pairs at this frame.
-fn moved_candidates(prob: &Problem, spatial: &Spatial, frame: &WindowFrame) -> Vec<[Real; 3]> {
-    let rot = rotations(frame);
+fn moved_candidates(
+    prob: &Problem,
+    spatial: &Spatial,
+    rot: &[Mat3],
+    frame: &WindowFrame,
+) -> Vec<Vec3> {
     spatial
         .candidates
         .par_iter()
         .with_min_len(1024)
         .map(|(v, k)| {
             let k = *k as usize;
-            let p = rot[k] * prob.x[*v as usize] + frame.transforms[k].translation;
-            [p.x, p.y, p.z]
+            rot[k] * prob.x[*v as usize] + frame.transforms[k].translation
         })
         .collect()
 }
 
-/// Fills the γ-tables of one frame of the window.
+/// Search results of earlier iterations, reused while the transforms barely move.
+///
+/// The k-d tree queries dominate the cost of an iteration, and late in a frame's EM the
+/// transforms move far less than the distance between an observation's fetched pairs
+/// and the next ones. For every observation the cache keeps the pairs its last query
+/// fetched, the transforms of that query (an *epoch*) and `bound`, the distance within
+/// which the query saw every pair (it fetches more pairs than a query keeps). If all
+/// pairs have since moved by at most `δ`, every pair outside the cached list is still at
+/// least `bound − δ` away; when the `fetch` nearest cached pairs are all nearer than that,
+/// they are exactly what a fresh query would return, and the tree is not consulted.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct SearchCache {
+    fetch: usize,
+    epochs: Vec<Vec<RigidTransform>>,
+    epoch_of: Vec<u32>,
+    fetched: Vec<(u32, u32)>,
+    fetched_count: Vec<u32>,
+    bound: Vec<Real>,
+}
+
+/// Epochs kept before the cache is cleared.
+const MAX_EPOCHS: usize = 64;
+/// Pairs kept in the cache per hundred pairs a query needs.
+const CACHE_SLACK_PERCENT: usize = 150;
+const NO_EPOCH: u32 = u32::MAX;
+
+impl SearchCache {
+    fn reset(&mut self, n_obs: usize, fetch: usize) {
+        self.fetch = fetch;
+        self.epochs.clear();
+        self.epoch_of = vec![NO_EPOCH; n_obs];
+        self.fetched = vec![(0, 0); n_obs * fetch];
+        self.fetched_count = vec![0; n_obs];
+        self.bound = vec![0.0; n_obs];
+    }
+}
+
+/// Largest displacement of any candidate pair between `then` and the current transforms.
+fn max_displacement(
+    prob: &Problem,
+    spatial: &Spatial,
+    rot: &[Mat3],
+    now: &[RigidTransform],
+    then: &[RigidTransform],
+) -> Real {
+    let then_rot: Vec<Mat3> = then.iter().map(|t| t.matrix()).collect();
+    spatial
+        .candidates
+        .iter()
+        .map(|(v, k)| {
+            let (x, k) = (&prob.x[*v as usize], *k as usize);
+            let d = (rot[k] - then_rot[k]) * x + (now[k].translation - then[k].translation);
+            d.norm_squared()
+        })
+        .fold(0.0, Real::max)
+        .sqrt()
+}
+
+/// Keeps the best `stride` of `scored` and writes the observation's γ-table.
+#[inline]
+fn finish_observation(
+    mut scored: Vec<(Real, (u32, u32))>,
+    stride: usize,
+    outlier_score: Real,
+    pair: &mut [(u32, u32)],
+    gamma: &mut [Real],
+) -> (u32, Real, Real) {
+    scored.retain(|s| s.0 > Real::NEG_INFINITY);
+    if scored.len() > stride {
+        // Best `stride` by score; ties broken by pair so that the choice is a total
+        // order (deterministic whatever the thread count).
+        scored.select_nth_unstable_by(stride - 1, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        scored.truncate(stride);
+    }
+    // log-sum-exp with the exponentials kept: γ = e^(s − max) / Σ e^(s − max).
+    let max = scored.iter().map(|s| s.0).fold(outlier_score, Real::max);
+    let e_out = (outlier_score - max).exp();
+    let mut sum = e_out;
+    for (slot, (s, p)) in scored.iter().enumerate() {
+        let e = (s - max).exp();
+        pair[slot] = *p;
+        gamma[slot] = e;
+        sum += e;
+    }
+    let inv = 1.0 / sum;
+    for g in &mut gamma[..scored.len()] {
+        *g *= inv;
+    }
+    (scored.len() as u32, e_out * inv, max + sum.ln())
+}
+
+/// Fills the γ-tables of one frame of the window. With a `cache`, search results of
+/// earlier iterations are reused where that provably changes nothing that matters (see
+/// [`SearchCache`]).
 pub(crate) fn e_step_frame(
     prob: &Problem,
     model: &Model,
     spatial: &Spatial,
     frame: &WindowFrame,
+    cache: Option<&mut SearchCache>,
 ) -> Gamma {
     let k = prob.k;
     let points = &prob.frames[frame.index].points;
-    let moved = moved_candidates(prob, spatial, frame);
+    let rot = rotations(frame);
+    let moved = moved_candidates(prob, spatial, &rot, frame);
     let n_cand = moved.len();
+    let n_obs = points.len();
     let dense = prob.params.search == CandidateSearch::Dense;
     let stride = if dense {
         n_cand
@@ -187,77 +286,239 @@ pub(crate) fn e_step_frame(
     };
     let fetch = prob.params.fetch.min(n_cand).max(stride);
     let base = (1.0 - frame.alpha).ln() - prob.log_v;
-    let outlier_score = frame.alpha.ln() - prob.log_vol2;
-    // NOTE: a pair farther than SEARCH_RADIUS σ carries a relative weight below
-    // exp(−SEARCH_RADIUS²/2) ≈ 1e-14 against one at distance 0: bounding the search there
-    // changes no γ that matters and lets the tree prune (and skip sorting: the kept
-    // pairs are selected by score below).
-    let sigma2_max = model.sigma2.iter().copied().fold(0.0, Real::max);
-    let radius2 = SEARCH_RADIUS * SEARCH_RADIUS * sigma2_max;
-    let tree = (!dense).then(|| ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&moved));
+    let outlier_score = frame.alpha.ln() - prob.log_vol_ref - prob.log_vol_obs[frame.index];
+    // log N(O; p, σ_k² I) = norm_k − d² · half_precision_k, with the logarithms hoisted.
+    let norm: Vec<Real> = model
+        .sigma2
+        .iter()
+        .map(|s2| log_isotropic(0.0, *s2) + base)
+        .collect();
+    let half_precision: Vec<Real> = model.sigma2.iter().map(|s2| 0.5 / s2).collect();
+    let score = |(v, j): (u32, u32), d2: Real| {
+        let j = j as usize;
+        spatial.a[v as usize * k + j] + norm[j] - d2 * half_precision[j]
+    };
 
-    let n_obs = points.len();
     let mut count = vec![0u32; n_obs];
-    let mut pair = vec![0u32; n_obs * stride];
+    let mut pair = vec![(0u32, 0u32); n_obs * stride];
     let mut gamma = vec![0.0; n_obs * stride];
     let mut outlier = vec![0.0; n_obs];
     let mut ll = vec![0.0; n_obs];
 
-    let score = |idx: usize, d2: Real| {
-        let (v, j) = spatial.candidates[idx];
-        spatial.a[v as usize * k + j as usize] + base + log_isotropic(d2, model.sigma2[j as usize])
-    };
+    if dense {
+        pair.par_chunks_mut(stride)
+            .zip(gamma.par_chunks_mut(stride))
+            .zip(
+                count
+                    .par_iter_mut()
+                    .zip(outlier.par_iter_mut())
+                    .zip(ll.par_iter_mut()),
+            )
+            .zip(points.par_iter())
+            .with_min_len(8)
+            .for_each(|(((pair, gamma), ((count, outlier), ll)), o)| {
+                let scored = moved
+                    .iter()
+                    .zip(&spatial.candidates)
+                    .map(|(p, c)| (score(*c, (o - p).norm_squared()), *c))
+                    .collect();
+                (*count, *outlier, *ll) =
+                    finish_observation(scored, stride, outlier_score, pair, gamma);
+            });
+        return Gamma {
+            stride,
+            count,
+            pair,
+            gamma,
+            outlier,
+            log_likelihood: ll.iter().sum(),
+        };
+    }
 
-    pair.par_chunks_mut(stride)
-        .zip(gamma.par_chunks_mut(stride))
-        .zip(count.par_iter_mut())
-        .zip(outlier.par_iter_mut())
-        .zip(ll.par_iter_mut())
-        .zip(points.par_iter())
-        .with_min_len(32)
-        .for_each(|(((((pair, gamma), count), outlier), ll), o)| {
-            let mut scored: Vec<(Real, u32)> = if let Some(tree) = &tree {
-                tree.nearest_n_within::<SquaredEuclidean>(
-                    &[o.x, o.y, o.z],
-                    radius2,
-                    NonZero::new(fetch).expect("fetch ≥ 1"),
-                    false,
-                )
-                .into_iter()
-                .map(|nn| (score(nn.item as usize, nn.distance), nn.item))
-                .collect()
+    let mut local = SearchCache::default();
+    let cache = cache.unwrap_or(&mut local);
+    // The cache fetches CACHE_SLACK_PERCENT % of the pairs than a query needs, so that small
+    // motions leave the nearest `fetch` inside what it saw.
+    let wide = (fetch * CACHE_SLACK_PERCENT).div_ceil(100).min(n_cand);
+    if cache.fetch != wide || cache.epoch_of.len() != n_obs || cache.epochs.len() >= MAX_EPOCHS {
+        cache.reset(n_obs, wide);
+    }
+    // Displacement since every epoch still in use (NaN for unused ones).
+    let mut in_use = vec![false; cache.epochs.len()];
+    for e in &cache.epoch_of {
+        if *e != NO_EPOCH {
+            in_use[*e as usize] = true;
+        }
+    }
+    let deltas: Vec<Real> = cache
+        .epochs
+        .iter()
+        .zip(&in_use)
+        .map(|(then, used)| {
+            if *used {
+                max_displacement(prob, spatial, &rot, &frame.transforms, then)
             } else {
-                moved
-                    .iter()
-                    .enumerate()
-                    .map(|(i, p)| {
-                        let d2 = (o - Vec3::new(p[0], p[1], p[2])).norm_squared();
-                        (score(i, d2), i as u32)
-                    })
-                    .collect()
-            };
-            if scored.len() > stride {
-                // Best `stride` by score; ties broken by pair index so that the choice
-                // is a total order (deterministic whatever the thread count).
-                scored.select_nth_unstable_by(stride - 1, |a, b| {
-                    b.0.total_cmp(&a.0).then(a.1.cmp(&b.1))
+                Real::NAN
+            }
+        })
+        .collect();
+    let sigma2_max = model.sigma2.iter().copied().fold(0.0, Real::max);
+    // NOTE: a pair farther than SEARCH_RADIUS σ carries a relative weight below
+    // exp(−SEARCH_RADIUS²/2) ≈ 1e-14 against one at distance 0: bounding the search
+    // there changes no γ that matters and lets the tree prune.
+    let radius = SEARCH_RADIUS * sigma2_max.sqrt();
+
+    // Where each pair's moved position sits in `moved` (NO_EPOCH: not a candidate now).
+    let mut candidate_index = vec![NO_EPOCH; prob.x.len() * k];
+    for (i, (v, j)) in spatial.candidates.iter().enumerate() {
+        candidate_index[*v as usize * k + *j as usize] = i as u32;
+    }
+    // Pass 1: reuse cached lists where a fresh query would return the same pairs.
+    let cache_ro = &*cache;
+    let reused: Vec<bool> = pair
+        .par_chunks_mut(stride)
+        .zip(gamma.par_chunks_mut(stride))
+        .zip(
+            count
+                .par_iter_mut()
+                .zip(outlier.par_iter_mut())
+                .zip(ll.par_iter_mut()),
+        )
+        .zip(points.par_iter())
+        .enumerate()
+        .with_min_len(64)
+        .map(|(i, (((pair, gamma), ((count, outlier), ll)), o))| {
+            let epoch = cache_ro.epoch_of[i];
+            if epoch == NO_EPOCH {
+                return false;
+            }
+            let n_fetched = cache_ro.fetched_count[i] as usize;
+            let fetched = &cache_ro.fetched[i * wide..i * wide + n_fetched];
+            // Every pair outside the list is at least this far now.
+            let unseen = cache_ro.bound[i] - deltas[epoch as usize];
+            let mut near: Vec<(Real, (u32, u32))> = fetched
+                .iter()
+                .filter_map(|&(v, j)| {
+                    let idx = candidate_index[v as usize * k + j as usize];
+                    let p = if idx == NO_EPOCH {
+                        rot[j as usize] * prob.x[v as usize]
+                            + frame.transforms[j as usize].translation
+                    } else {
+                        moved[idx as usize]
+                    };
+                    let d2 = (o - p).norm_squared();
+                    (d2 <= radius * radius).then_some((d2, (v, j)))
+                })
+                .collect();
+            // The pairs a fresh query would return: the `fetch` nearest within the
+            // radius. They are the same as long as no unseen pair can be nearer.
+            let reach = if near.len() > fetch {
+                near.select_nth_unstable_by(fetch - 1, |a, b| {
+                    a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
                 });
-                scored.truncate(stride);
+                near.truncate(fetch);
+                near.iter().map(|n| n.0).fold(0.0, Real::max).sqrt()
+            } else {
+                radius
+            };
+            if reach > unseen {
+                return false;
             }
-            let l = log_sum_exp(
-                scored
-                    .iter()
-                    .map(|s| s.0)
-                    .chain(std::iter::once(outlier_score)),
+            let scored = near.into_iter().map(|(d2, c)| (score(c, d2), c)).collect();
+            (*count, *outlier, *ll) =
+                finish_observation(scored, stride, outlier_score, pair, gamma);
+            true
+        })
+        .collect();
+
+    // Pass 2: query the tree for the others.
+    if reused.iter().any(|r| !r) {
+        // NOTE: the tree holds f32 copies: it only has to find the candidates, and f32
+        // halves the memory traffic of its leaf scans. Kept pairs are rescored in f64.
+        let moved32: Vec<[f32; 3]> = moved
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        let tree = ImmutableKdTree::<f32, u32, 3, 64>::new_from_slice(&moved32);
+        let radius2_32 = ((radius * radius) as f32).min(f32::MAX);
+        if reused.iter().all(|r| !r) {
+            // Everything is queried again: no earlier epoch stays in use.
+            cache.epochs.clear();
+        }
+        let epoch = cache.epochs.len() as u32;
+        cache.epochs.push(frame.transforms.clone());
+        let fetched_slots = &mut cache.fetched;
+        pair.par_chunks_mut(stride)
+            .zip(gamma.par_chunks_mut(stride))
+            .zip(
+                count
+                    .par_iter_mut()
+                    .zip(outlier.par_iter_mut())
+                    .zip(ll.par_iter_mut()),
+            )
+            .zip(points.par_iter())
+            .zip(reused.par_iter())
+            .zip(
+                fetched_slots
+                    .par_chunks_mut(wide)
+                    .zip(cache.fetched_count.par_iter_mut())
+                    .zip(
+                        cache
+                            .bound
+                            .par_iter_mut()
+                            .zip(cache.epoch_of.par_iter_mut()),
+                    ),
+            )
+            .with_min_len(32)
+            .for_each(
+                |(
+                    ((((pair, gamma), ((count, outlier), ll)), o), reused),
+                    ((slots, n_fetched), (bound, epoch_of)),
+                )| {
+                    if *reused {
+                        return;
+                    }
+                    let mut found: Vec<(f32, u32)> = tree
+                        .nearest_n_within::<SquaredEuclidean>(
+                            &[o.x as f32, o.y as f32, o.z as f32],
+                            radius2_32,
+                            NonZero::new(wide).expect("wide ≥ 1"),
+                            false,
+                        )
+                        .into_iter()
+                        .map(|nn| (nn.distance, nn.item))
+                        .collect();
+                    for (slot, (_, item)) in slots.iter_mut().zip(&found) {
+                        *slot = spatial.candidates[*item as usize];
+                    }
+                    *n_fetched = found.len() as u32;
+                    // Every pair nearer than `bound` was seen: the farthest found when the
+                    // list is full, the search radius otherwise (less a hair for f32).
+                    let far = found.iter().map(|f| f.0).fold(0.0f32, f32::max);
+                    *bound = if found.len() == wide {
+                        (far as Real).sqrt()
+                    } else {
+                        radius
+                    } * (1.0 - 1e-5);
+                    *epoch_of = epoch;
+                    if found.len() > fetch {
+                        found.select_nth_unstable_by(fetch - 1, |a, b| {
+                            a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+                        });
+                        found.truncate(fetch);
+                    }
+                    let scored = found
+                        .iter()
+                        .map(|(_, item)| {
+                            let c = spatial.candidates[*item as usize];
+                            (score(c, (o - moved[*item as usize]).norm_squared()), c)
+                        })
+                        .collect();
+                    (*count, *outlier, *ll) =
+                        finish_observation(scored, stride, outlier_score, pair, gamma);
+                },
             );
-            *count = scored.len() as u32;
-            for (slot, (s, i)) in scored.iter().enumerate() {
-                pair[slot] = *i;
-                gamma[slot] = (s - l).exp();
-            }
-            *outlier = (outlier_score - l).exp();
-            *ll = l;
-        });
+    }
 
     Gamma {
         stride,

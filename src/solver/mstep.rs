@@ -61,9 +61,7 @@ fn accumulate_frame(
             let mut acc = fresh.clone();
             for o in c * CHUNK..((c + 1) * CHUNK).min(points.len()) {
                 let obs = &points[o];
-                for (p, g) in gamma.entries(o) {
-                    let (v, j) = spatial.candidates[p];
-                    let (v, j) = (v as usize, j as usize);
+                for ((v, j), g) in gamma.entries(o) {
                     let x = &prob.x[v];
                     let a = &mut acc[j];
                     a.own.add(g, x, obs);
@@ -95,15 +93,15 @@ fn accumulate_frame(
 }
 
 /// `γ` mass of each part in a frame.
-fn part_masses(prob: &Problem, spatial: &Spatial, gamma: &Gamma) -> Vec<Real> {
+fn part_masses(prob: &Problem, gamma: &Gamma) -> Vec<Real> {
     let n_obs = gamma.count.len();
     let partials: Vec<Vec<Real>> = (0..n_obs.div_ceil(CHUNK))
         .into_par_iter()
         .map(|c| {
             let mut m = vec![0.0; prob.k];
             for o in c * CHUNK..((c + 1) * CHUNK).min(n_obs) {
-                for (p, g) in gamma.entries(o) {
-                    m[spatial.candidates[p].1 as usize] += g;
+                for ((_, j), g) in gamma.entries(o) {
+                    m[j] += g;
                 }
             }
             m
@@ -142,7 +140,7 @@ pub(crate) fn m_step(
 
     let mut accs = Vec::with_capacity(window.len());
     for (frame, gamma) in window.iter().zip(gammas) {
-        let mass = part_masses(prob, spatial, gamma);
+        let mass = part_masses(prob, gamma);
         let total: Real = mass.iter().sum();
         let ratio = prob.params.starving_ratio;
         let starving: Vec<bool> = (0..k)

@@ -10,7 +10,7 @@ use std::collections::VecDeque;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::estep::{Gamma, Spatial, argmax, e_step_frame, rotations};
+use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::mstep::{DEAD_MASS, m_step};
 use super::output::{
     FrameResult, PartEvent, PartEventKind, PartModel, PartStatus, SolverOutput, StopReason,
@@ -81,6 +81,8 @@ pub(crate) fn run(
     let processed: Vec<usize> = (0..prob.frames.len()).step_by(params.frame_step).collect();
     let total = processed.len();
     let mut window: VecDeque<WindowFrame> = VecDeque::with_capacity(params.window + 1);
+    // One search cache per window frame, in step with `window`.
+    let mut caches: VecDeque<SearchCache> = VecDeque::with_capacity(params.window + 1);
     let mut finalized: Vec<Option<Finalized>> = (0..total).map(|_| None).collect();
     let mut runs: Vec<Option<EntryRun>> = (0..total).map(|_| None).collect();
     let mut events = Vec::new();
@@ -92,6 +94,7 @@ pub(crate) fn run(
             .unwrap_or_else(|| vec![RigidTransform::identity(); k]);
         if window.len() == params.window {
             let leaving = window.pop_front().expect("window is full");
+            caches.pop_front();
             finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving));
         }
         window.push_back(WindowFrame {
@@ -100,6 +103,7 @@ pub(crate) fn run(
             transforms,
             alpha: params.outlier_rate,
         });
+        caches.push_back(SearchCache::default());
         // Fix 1: on exact data σ collapses within a frame; the next frame's motion is
         // then hundreds of σ away. Re-inflate it on entry and let EM shrink it again.
         let reset = prob.sigma2_reset();
@@ -111,7 +115,8 @@ pub(crate) fn run(
             let spatial = Spatial::compute(prob, &model);
             let gammas: Vec<Gamma> = window
                 .iter()
-                .map(|f| e_step_frame(prob, &model, &spatial, f))
+                .zip(caches.iter_mut())
+                .map(|(f, c)| e_step_frame(prob, &model, &spatial, f, Some(c)))
                 .collect();
             let ll = spatial.log_likelihood + gammas.iter().map(|g| g.log_likelihood).sum::<Real>();
             trace.push(ll);
@@ -238,7 +243,7 @@ fn deform(prob: &Problem, spatial: &Spatial, transforms: &[RigidTransform]) -> V
 /// The outputs of a frame leaving the window, from a last E-step with the current model.
 fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> Finalized {
     let spatial = Spatial::compute(prob, model);
-    let gamma = e_step_frame(prob, model, &spatial, frame);
+    let gamma = e_step_frame(prob, model, &spatial, frame, None);
     let rot = rotations(frame);
     let points = &prob.frames[frame.index].points;
     let mut vertex_of_observation = Vec::with_capacity(points.len());
@@ -247,9 +252,9 @@ fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> Finalized {
         let mut expected = Vec3::zeros();
         let mut mass = 0.0;
         let mut best: Option<(u32, Real)> = None;
-        let entries: Vec<(usize, Real)> = gamma.entries(o).collect();
-        for (p, g) in &entries {
-            let (v, j) = spatial.candidates[*p];
+        let entries: Vec<((usize, usize), Real)> = gamma.entries(o).collect();
+        for ((v, j), g) in &entries {
+            let (v, j) = (*v as u32, *j as u32);
             let moved =
                 rot[j as usize] * prob.x[v as usize] + frame.transforms[j as usize].translation;
             expected += *g * moved;
@@ -257,7 +262,7 @@ fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> Finalized {
             // γ summed over the parts that propose the same vertex.
             let on_vertex: Real = entries
                 .iter()
-                .filter(|(q, _)| spatial.candidates[*q].0 == v)
+                .filter(|((w, _), _)| *w as u32 == v)
                 .map(|(_, g)| g)
                 .sum();
             if best.is_none_or(|(bv, bg)| on_vertex > bg || (on_vertex == bg && v < bv)) {
@@ -322,13 +327,8 @@ fn handle_dead_parts(
                 kind: PartEventKind::Retired,
             });
         } else {
-            let vertex = worst_fit_vertex(
-                prob,
-                spatial,
-                window.back().expect("not empty"),
-                newest_gamma,
-            )
-            .unwrap_or_else(|| rng.random_range(0..prob.x.len()));
+            let vertex = worst_fit_vertex(prob, window.back().expect("not empty"), newest_gamma)
+                .unwrap_or_else(|| rng.random_range(0..prob.x.len()));
             let owner = {
                 let row = spatial.beta_row(vertex, k);
                 let mut masked = row.to_vec();
@@ -357,12 +357,7 @@ fn handle_dead_parts(
 
 /// The most likely vertex of the inlier observation that the model explains worst:
 /// the largest `(1 − γ(∅)) ‖O − E[model position]‖²` in the newest frame.
-fn worst_fit_vertex(
-    prob: &Problem,
-    spatial: &Spatial,
-    frame: &WindowFrame,
-    gamma: &Gamma,
-) -> Option<usize> {
+fn worst_fit_vertex(prob: &Problem, frame: &WindowFrame, gamma: &Gamma) -> Option<usize> {
     let rot = rotations(frame);
     let points = &prob.frames[frame.index].points;
     let mut worst: Option<(usize, Real)> = None;
@@ -370,13 +365,11 @@ fn worst_fit_vertex(
         let mut expected = Vec3::zeros();
         let mut mass = 0.0;
         let mut best = (0usize, Real::NEG_INFINITY);
-        for (p, g) in gamma.entries(o) {
-            let (v, j) = spatial.candidates[p];
-            expected += g
-                * (rot[j as usize] * prob.x[v as usize] + frame.transforms[j as usize].translation);
+        for ((v, j), g) in gamma.entries(o) {
+            expected += g * (rot[j] * prob.x[v] + frame.transforms[j].translation);
             mass += g;
             if g > best.1 {
-                best = (v as usize, g);
+                best = (v, g);
             }
         }
         if mass <= 0.0 {

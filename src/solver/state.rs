@@ -18,8 +18,11 @@ pub(crate) struct Problem<'a> {
     pub k: usize,
     /// Diagonal of the reference bounding box: the unit of σ floors and resets.
     pub diag: Real,
-    /// `2 log Vol`, Vol the volume of a box holding the reference and every observation.
-    pub log_vol2: Real,
+    /// `log Vol` of the reference space: the reference bounding box, with a margin.
+    pub log_vol_ref: Real,
+    /// `log Vol^t` of the observation space of every frame: its points' bounding box,
+    /// with a margin.
+    pub log_vol_obs: Vec<Real>,
     /// `log |V|`.
     pub log_v: Real,
 }
@@ -28,19 +31,25 @@ impl<'a> Problem<'a> {
     pub fn new(x: &'a [Vec3], frames: &'a [Frame], params: &'a SolverParams) -> Self {
         let reference = Aabb::from_points(x);
         let diag = reference.diagonal();
-        let all = frames
+        // NOTE: the outlier densities only have to be finite and fixed. The paper uses one
+        // volume for both spaces; measuring the observation space per frame (where the
+        // points actually are) makes the uniform outlier density match the data, which
+        // lifts outlier recall without costing precision. A margin keeps the volumes
+        // positive for flat shapes.
+        let margin = 0.05 * diag;
+        let log_vol_ref = reference.expanded(margin).volume().ln();
+        let log_vol_obs = frames
             .iter()
-            .fold(reference, |b, f| b.union(&Aabb::from_points(&f.points)));
-        // NOTE: the outlier density only has to be finite and fixed; a margin keeps the
-        // volume positive for flat meshes and holds points on the box boundary.
-        let vol = all.expanded(0.05 * diag).volume();
+            .map(|f| Aabb::from_points(&f.points).expanded(margin).volume().ln())
+            .collect();
         Self {
             x,
             frames,
             params,
             k: params.clusters,
             diag,
-            log_vol2: 2.0 * vol.ln(),
+            log_vol_ref,
+            log_vol_obs,
             log_v: (x.len() as Real).ln(),
         }
     }

@@ -130,7 +130,7 @@ fn both_e_steps(
             alpha: 0.1,
         };
         let spatial = Spatial::compute(&prob, &model);
-        let gamma = e_step_frame(&prob, &model, &spatial, &frame);
+        let gamma = e_step_frame(&prob, &model, &spatial, &frame, None);
         (spatial, gamma)
     };
     (run(CandidateSearch::KdTree), run(CandidateSearch::Dense))
@@ -147,13 +147,13 @@ fn sparse_and_dense_e_steps_agree() {
         "sparse {ll_s} vs dense {ll_d}"
     );
     for o in 0..dg.count.len() {
-        let sparse: Vec<(u32, u32)> = sg.entries(o).map(|(p, _)| ss.candidates[p]).collect();
+        let sparse: Vec<(usize, usize)> = sg.entries(o).map(|(p, _)| p).collect();
         for (p, g) in dg.entries(o) {
             if g > 0.01 {
                 assert!(
-                    sparse.contains(&ds.candidates[p]),
+                    sparse.contains(&p),
                     "observation {o}: dense pair {:?} with γ {g} missing from the sparse table",
-                    ds.candidates[p]
+                    p
                 );
             }
         }

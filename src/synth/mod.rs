@@ -45,8 +45,11 @@ pub struct SynthOptions {
     /// Default 0: exact observations.
     pub noise: Real,
     /// Fraction of each frame's points that are outliers, in `[0, 1)`. Outliers are drawn
-    /// uniformly in the bounding box of that frame's true vertex positions; with `n_in`
-    /// inliers there are `round(n_in * outliers / (1 - outliers))` of them. Default 0.
+    /// uniformly in the capture volume: the bounding box of every frame's true vertex
+    /// positions, grown by [`CAPTURE_MARGIN`] of the reference diagonal on each side (a
+    /// capture system's clutter fills its working volume, not the subject's box). With
+    /// `n_in` inliers there are `round(n_in * outliers / (1 - outliers))` of them.
+    /// Default 0.
     pub outliers: Real,
     /// `true`: inliers are uniform, area-weighted random points on the true posed surface
     /// (its triangles); `false`: inliers are true posed vertices. Default `false` (the
@@ -120,7 +123,7 @@ pub struct SynthSequence {
 ///
 /// `mesh_pose` are the posed vertex positions, `triangles` the mesh's triangles (used by
 /// surface sampling), `diagonal` the reference bounding-box diagonal (the unit of
-/// [`SynthOptions::noise`]). Returns the points, whether each is an injected outlier, and
+/// [`SynthOptions::noise`]), `capture` the box outliers are drawn in. Returns the points, whether each is an injected outlier, and
 /// the source vertex of each inlier (see [`GroundTruth::source_vertex`]), all in the same
 /// order.
 ///
@@ -136,6 +139,7 @@ pub fn observe(
     triangles: &[[u32; 3]],
     opts: &SynthOptions,
     diagonal: Real,
+    capture: &Aabb,
     rng: &mut ChaCha8Rng,
 ) -> (Vec<Vec3>, Vec<bool>, Vec<Option<u32>>) {
     assert!(
@@ -181,11 +185,10 @@ pub fn observe(
     let n_out = (inliers as Real * opts.outliers / (1.0 - opts.outliers)).round() as usize;
     let mut flags = vec![false; inliers];
     if n_out > 0 {
-        let bbox = Aabb::from_points(mesh_pose);
-        let extent = bbox.extent();
+        let extent = capture.extent();
         for _ in 0..n_out {
             let u = Vec3::new(rng.random(), rng.random(), rng.random());
-            points.push(bbox.min + extent.component_mul(&u));
+            points.push(capture.min + extent.component_mul(&u));
             sources.push(None);
             flags.push(true);
         }
@@ -268,12 +271,14 @@ fn assemble(
         })
         .collect();
     let diagonal = mesh.bbox().diagonal();
+    let capture = capture_volume(&positions, diagonal);
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut frames = Vec::with_capacity(positions.len());
     let mut outliers = Vec::with_capacity(positions.len());
     let mut source_vertex = Vec::with_capacity(positions.len());
     for (i, pose) in positions.iter().enumerate() {
-        let (points, flags, sources) = observe(pose, &mesh.triangles, opts, diagonal, &mut rng);
+        let (points, flags, sources) =
+            observe(pose, &mesh.triangles, opts, diagonal, &capture, &mut rng);
         frames.push(Frame {
             time: i as Real / FPS,
             points,
@@ -295,6 +300,19 @@ fn assemble(
             source_vertex,
         },
     }
+}
+
+/// Margin of the capture volume around the performance, as a fraction of the reference
+/// diagonal.
+pub const CAPTURE_MARGIN: Real = 0.1;
+
+/// The box outliers are drawn in: every pose's bounding box, grown by
+/// [`CAPTURE_MARGIN`] × `diagonal`.
+pub fn capture_volume(positions: &[Vec<Vec3>], diagonal: Real) -> Aabb {
+    positions
+        .iter()
+        .fold(Aabb::empty(), |b, p| b.union(&Aabb::from_points(p)))
+        .expanded(CAPTURE_MARGIN * diagonal)
 }
 
 /// Triangles of a closed tube: `rings` rings of `around` vertices each, stored ring after
@@ -453,7 +471,7 @@ mod tests {
             assert_eq!(flags.len(), s.frames[f].points.len());
             assert_eq!(flags.iter().filter(|&&o| o).count(), expected);
             assert_eq!(s.frames[f].points.len(), n_in + expected);
-            let bbox = Aabb::from_points(&s.truth.positions[f]);
+            let bbox = capture_volume(&s.truth.positions, s.mesh.bbox().diagonal());
             for ((p, &out), src) in s.frames[f]
                 .points
                 .iter()
@@ -558,7 +576,7 @@ mod tests {
             points_per_frame: Some(20_000),
             ..opts()
         };
-        let (pts, _, src) = observe(&pos, &tris, &o, 1.0, &mut rng);
+        let (pts, _, src) = observe(&pos, &tris, &o, 1.0, &Aabb::from_points(&pos), &mut rng);
         let second = pts.iter().filter(|p| p.x > 5.0).count() as Real / pts.len() as Real;
         assert!((second - 0.75).abs() < 0.01, "{second}");
         for (p, s) in pts.iter().zip(&src) {
