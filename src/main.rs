@@ -80,6 +80,9 @@ struct EvaluateArgs {
     /// EM iterations per frame, at most.
     #[arg(long)]
     max_iterations: Option<usize>,
+    /// σ annealing factor per iteration on frame entry (0: off).
+    #[arg(long)]
+    annealing: Option<f64>,
     /// One σ per part instead of a shared one.
     #[arg(long)]
     per_part_sigma: bool,
@@ -127,6 +130,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         covariance_ridge: a.ridge.unwrap_or(d.covariance_ridge),
         max_iterations: a.max_iterations.unwrap_or(d.max_iterations),
         shared_variance: !a.per_part_sigma,
+        sigma_annealing: a.annealing.unwrap_or(d.sigma_annealing),
         ..d
     };
     let start = Instant::now();

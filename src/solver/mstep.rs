@@ -130,6 +130,7 @@ pub(crate) fn m_step(
     spatial: &Spatial,
     window: &mut [WindowFrame],
     gammas: &[Gamma],
+    sigma2_min: Real,
 ) -> MStepReport {
     let k = prob.k;
     let v_count = prob.x.len();
@@ -211,7 +212,7 @@ pub(crate) fn m_step(
             weight[j] += acc[j].own.w;
         }
     }
-    let floor = prob.sigma2_floor();
+    let floor = prob.sigma2_floor().max(sigma2_min);
     if prob.params.shared_variance {
         let w: Real = weight.iter().sum();
         if w > 0.0 {

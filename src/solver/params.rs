@@ -72,6 +72,10 @@ pub struct SolverParams {
     pub starving_ratio: Real,
     /// Ridge added to every Σ_k, as a fraction of the diagonal (squared). Default 1e-3.
     pub covariance_ridge: Real,
+    /// Deterministic annealing of σ on frame entry: during the EM of a frame that just
+    /// entered, σ may not fall below `σ0 · sigma_annealing^(i+1)` at iteration i, so the
+    /// transforms settle at a coarse scale before correspondences sharpen. 0 disables it.
+    pub sigma_annealing: Real,
     /// Candidate search strategy. Default [`CandidateSearch::KdTree`].
     pub search: CandidateSearch,
 }
@@ -94,6 +98,7 @@ impl Default for SolverParams {
             beta_threshold: 1e-3,
             starving_ratio: 0.25,
             covariance_ridge: 1e-3,
+            sigma_annealing: 0.0,
             search: CandidateSearch::KdTree,
         }
     }

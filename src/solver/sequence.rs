@@ -141,12 +141,15 @@ pub(crate) fn run(
                     break;
                 }
             }
+            // σ may not fall below σ0 · annealing^iteration while the frame settles.
+            let annealed = reset * params.sigma_annealing.powi(2 * iteration as i32 + 2);
             let report = m_step(
                 prob,
                 &mut model,
                 &spatial,
                 window.make_contiguous(),
                 &gammas,
+                annealed,
             );
             handle_dead_parts(
                 prob,
