@@ -83,6 +83,9 @@ struct EvaluateArgs {
     /// σ annealing factor per iteration on frame entry (0: off).
     #[arg(long)]
     annealing: Option<f64>,
+    /// Start each frame from a constant-velocity prediction.
+    #[arg(long)]
+    predict: bool,
     /// One σ per part instead of a shared one.
     #[arg(long)]
     per_part_sigma: bool,
@@ -131,6 +134,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         max_iterations: a.max_iterations.unwrap_or(d.max_iterations),
         shared_variance: !a.per_part_sigma,
         sigma_annealing: a.annealing.unwrap_or(d.sigma_annealing),
+        motion_prediction: a.predict,
         ..d
     };
     let start = Instant::now();
@@ -147,6 +151,9 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         eval.first_failure(),
         out.events.len()
     );
+    for e in &out.events {
+        println!("frame {:>4}: part {:>2} {:?}", e.frame, e.part, e.kind);
+    }
     let purity: Vec<String> = eval
         .purity
         .iter()

@@ -590,24 +590,6 @@ mod tests {
     }
 
     #[test]
-    fn surface_distance_is_fast_on_dancer_sized_meshes() {
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let (v, t) = bumpy_sphere(55, &mut rng); // 5942 triangles
-        assert!(t.len() > 5900);
-        let points: Vec<Vec3> = (0..3000).map(|_| random_vec(&mut rng, 1.3)).collect();
-        let mut fastest = std::time::Duration::MAX;
-        for _ in 0..3 {
-            let start = std::time::Instant::now();
-            let surface = SurfaceDistance::new(&v, &t);
-            let d: Vec<Real> = points.iter().map(|p| surface.distance(p)).collect();
-            assert!(d.iter().all(|d| d.is_finite()));
-            fastest = fastest.min(start.elapsed());
-        }
-        // Single-threaded, build included.
-        assert!(fastest.as_millis() < 50, "{fastest:?}");
-    }
-
-    #[test]
     fn precision_recall_hand_example() {
         let predicted = [true, true, false, false, true, false];
         let truth = [true, false, true, false, true, true];

@@ -17,6 +17,9 @@ const CHUNK: usize = 256;
 pub(crate) const MIN_FIT_MASS: Real = 2.0;
 /// `N_k` below which a part counts as dead.
 pub(crate) const DEAD_MASS: Real = 1.0;
+/// A starving part's region fit is used only if its residual variance stays within this
+/// many σ².
+const REGION_FIT_RATIO: Real = 4.0;
 /// Smallest and largest outlier rate α kept (log α must stay finite).
 const ALPHA_RANGE: (Real, Real) = (1e-6, 1.0 - 1e-6);
 
@@ -200,12 +203,17 @@ pub(crate) fn m_step(
             if model.retired[j] {
                 continue;
             }
-            let stats = if starving[j] {
-                &acc[j].region
-            } else {
-                &acc[j].own
-            };
-            if let Some(t) = stats.solve(MIN_FIT_MASS) {
+            // A starving part follows its region only where the region moves as one: a
+            // region fit that explains its own pairs badly mixes motions (pairs taken
+            // through another part's pose) and would drag the part off its vertices.
+            let region = starving[j]
+                .then(|| acc[j].region.solve(MIN_FIT_MASS))
+                .flatten()
+                .filter(|t| {
+                    let r = &acc[j].region;
+                    r.residual(t) <= REGION_FIT_RATIO * 3.0 * r.w * model.sigma2[j]
+                });
+            if let Some(t) = region.or_else(|| acc[j].own.solve(MIN_FIT_MASS)) {
                 frame.transforms[j] = t;
             }
             residual[j] += acc[j].own.residual(&frame.transforms[j]);

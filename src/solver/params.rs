@@ -76,6 +76,10 @@ pub struct SolverParams {
     /// entered, σ may not fall below `σ0 · sigma_annealing^(i+1)` at iteration i, so the
     /// transforms settle at a coarse scale before correspondences sharpen. 0 disables it.
     pub sigma_annealing: Real,
+    /// A frame entering the window starts from a constant-velocity prediction of the two
+    /// previous frames' transforms (clamped to σ0 of motion per part) instead of a copy of
+    /// the previous frame's. Default `false` (the paper copies).
+    pub motion_prediction: bool,
     /// Candidate search strategy. Default [`CandidateSearch::KdTree`].
     pub search: CandidateSearch,
 }
@@ -99,6 +103,7 @@ impl Default for SolverParams {
             starving_ratio: 0.25,
             covariance_ridge: 1e-3,
             sigma_annealing: 0.0,
+            motion_prediction: false,
             search: CandidateSearch::KdTree,
         }
     }

@@ -88,10 +88,23 @@ pub(crate) fn run(
     let mut events = Vec::new();
 
     for (ordinal, &index) in processed.iter().enumerate() {
-        let transforms = window
-            .back()
-            .map(|f| f.transforms.clone())
-            .unwrap_or_else(|| vec![RigidTransform::identity(); k]);
+        let transforms = match window.back() {
+            None => vec![RigidTransform::identity(); k],
+            Some(last) if params.motion_prediction => {
+                let before = if window.len() >= 2 {
+                    Some(&window[window.len() - 2].transforms)
+                } else if ordinal >= 2 {
+                    finalized[ordinal - 2].as_ref().map(|f| &f.transforms)
+                } else {
+                    None
+                };
+                match before {
+                    Some(before) => predict(prob, &model, &last.transforms, before),
+                    None => last.transforms.clone(),
+                }
+            }
+            Some(last) => last.transforms.clone(),
+        };
         if window.len() == params.window {
             let leaving = window.pop_front().expect("window is full");
             caches.pop_front();
@@ -224,6 +237,30 @@ pub(crate) fn run(
         frames,
         events,
     })
+}
+
+/// Constant-velocity start of a frame entering the window:
+/// `T^t = T^{t-1} (T^{t-2})^{-1} T^{t-1}`, per part. A part whose predicted step would
+/// move its spatial Gaussian (mean and spread) by more than σ0 keeps `T^{t-1}`: a part
+/// that is not refitted must not keep extrapolating.
+fn predict(
+    prob: &Problem,
+    model: &Model,
+    last: &[RigidTransform],
+    before: &[RigidTransform],
+) -> Vec<RigidTransform> {
+    let limit2 = prob.sigma2_reset();
+    last.iter()
+        .zip(before)
+        .zip(&model.gauss)
+        .map(|((l, b), g)| {
+            let p = l.compose(&b.inverse()).compose(l);
+            let dr = p.matrix() - l.matrix();
+            let dm = dr * g.mean + p.translation - l.translation;
+            let disp2 = dm.norm_squared() + (dr * g.covariance * dr.transpose()).trace();
+            if disp2 <= limit2 { p } else { *l }
+        })
+        .collect()
 }
 
 /// Linear blend skinning with β: `Y_v = Σ_k β_v(k) (R_k X_v + t_k)`.
