@@ -21,7 +21,7 @@ use std::time::Instant;
 use rigidity::solver::{Silent, SolverParams, solve};
 use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
 
-const REPEATS: usize = 3;
+const REPEATS: usize = 5;
 
 struct Case {
     name: &'static str,

@@ -9,6 +9,7 @@
 //!   outlier class `s(∅) = log α − log Vol_ref − log Vol_obs^t`, normalised by log-sum-exp.
 
 use std::num::NonZero;
+use std::sync::OnceLock;
 
 use kiddo::SquaredEuclidean;
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
@@ -373,9 +374,23 @@ pub(crate) fn e_step_frame(
     for (i, (v, j)) in spatial.candidates.iter().enumerate() {
         candidate_index[*v as usize * k + *j as usize] = i as u32;
     }
-    // Pass 1: reuse cached lists where a fresh query would return the same pairs.
-    let cache_ro = &*cache;
-    let reused: Vec<bool> = pair
+    // NOTE: the tree holds f32 copies: it only has to find the candidates, and f32 halves
+    // the memory traffic of its leaf scans. Kept pairs are rescored in f64. It is built
+    // by the first observation that needs it, if any does.
+    let tree: OnceLock<ImmutableKdTree<f32, u32, 3, 64>> = OnceLock::new();
+    let build_tree = || {
+        let moved32: Vec<[f32; 3]> = moved
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        ImmutableKdTree::<f32, u32, 3, 64>::new_from_slice(&moved32)
+    };
+    let radius2_32 = ((radius * radius) as f32).min(f32::MAX);
+    // A query made now belongs to a new epoch; it is dropped again if nobody queries.
+    let epoch = cache.epochs.len() as u32;
+    let deltas = &deltas;
+    let candidate_index = &candidate_index;
+    let queried: Vec<bool> = pair
         .par_chunks_mut(stride)
         .zip(gamma.par_chunks_mut(stride))
         .zip(
@@ -385,139 +400,111 @@ pub(crate) fn e_step_frame(
                 .zip(ll.par_iter_mut()),
         )
         .zip(points.par_iter())
-        .enumerate()
-        .with_min_len(64)
-        .map(|(i, (((pair, gamma), ((count, outlier), ll)), o))| {
-            let epoch = cache_ro.epoch_of[i];
-            if epoch == NO_EPOCH {
-                return false;
-            }
-            let n_fetched = cache_ro.fetched_count[i] as usize;
-            let fetched = &cache_ro.fetched[i * wide..i * wide + n_fetched];
-            // Every pair outside the list is at least this far now.
-            let unseen = cache_ro.bound[i] - deltas[epoch as usize];
-            let mut near: Vec<(Real, (u32, u32))> = fetched
-                .iter()
-                .filter_map(|&(v, j)| {
-                    let idx = candidate_index[v as usize * k + j as usize];
-                    let p = if idx == NO_EPOCH {
-                        rot[j as usize] * prob.x[v as usize]
-                            + frame.transforms[j as usize].translation
-                    } else {
-                        moved[idx as usize]
-                    };
-                    let d2 = (o - p).norm_squared();
-                    (d2 <= radius * radius).then_some((d2, (v, j)))
-                })
-                .collect();
-            // The pairs a fresh query would return: the `fetch` nearest within the
-            // radius. They are the same as long as no unseen pair can be nearer.
-            let reach = if near.len() > fetch {
-                near.select_nth_unstable_by(fetch - 1, |a, b| {
-                    a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
-                });
-                near.truncate(fetch);
-                near.iter().map(|n| n.0).fold(0.0, Real::max).sqrt()
-            } else {
-                radius
-            };
-            if reach > unseen {
-                return false;
-            }
-            let scored = near.into_iter().map(|(d2, c)| (score(c, d2), c)).collect();
-            (*count, *outlier, *ll) =
-                finish_observation(scored, stride, outlier_score, pair, gamma);
-            true
-        })
-        .collect();
-
-    // Pass 2: query the tree for the others.
-    if reused.iter().any(|r| !r) {
-        // NOTE: the tree holds f32 copies: it only has to find the candidates, and f32
-        // halves the memory traffic of its leaf scans. Kept pairs are rescored in f64.
-        let moved32: Vec<[f32; 3]> = moved
-            .iter()
-            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
-            .collect();
-        let tree = ImmutableKdTree::<f32, u32, 3, 64>::new_from_slice(&moved32);
-        let radius2_32 = ((radius * radius) as f32).min(f32::MAX);
-        if reused.iter().all(|r| !r) {
-            // Everything is queried again: no earlier epoch stays in use.
-            cache.epochs.clear();
-        }
-        let epoch = cache.epochs.len() as u32;
-        cache.epochs.push(frame.transforms.clone());
-        let fetched_slots = &mut cache.fetched;
-        pair.par_chunks_mut(stride)
-            .zip(gamma.par_chunks_mut(stride))
-            .zip(
-                count
-                    .par_iter_mut()
-                    .zip(outlier.par_iter_mut())
-                    .zip(ll.par_iter_mut()),
-            )
-            .zip(points.par_iter())
-            .zip(reused.par_iter())
-            .zip(
-                fetched_slots
-                    .par_chunks_mut(wide)
-                    .zip(cache.fetched_count.par_iter_mut())
-                    .zip(
-                        cache
-                            .bound
-                            .par_iter_mut()
-                            .zip(cache.epoch_of.par_iter_mut()),
-                    ),
-            )
-            .with_min_len(32)
-            .for_each(
-                |(
-                    ((((pair, gamma), ((count, outlier), ll)), o), reused),
-                    ((slots, n_fetched), (bound, epoch_of)),
-                )| {
-                    if *reused {
-                        return;
-                    }
-                    let mut found: Vec<(f32, u32)> = tree
-                        .nearest_n_within::<SquaredEuclidean>(
-                            &[o.x as f32, o.y as f32, o.z as f32],
-                            radius2_32,
-                            NonZero::new(wide).expect("wide ≥ 1"),
-                            false,
-                        )
-                        .into_iter()
-                        .map(|nn| (nn.distance, nn.item))
-                        .collect();
-                    for (slot, (_, item)) in slots.iter_mut().zip(&found) {
-                        *slot = spatial.candidates[*item as usize];
-                    }
-                    *n_fetched = found.len() as u32;
-                    // Every pair nearer than `bound` was seen: the farthest found when the
-                    // list is full, the search radius otherwise (less a hair for f32).
-                    let far = found.iter().map(|f| f.0).fold(0.0f32, f32::max);
-                    *bound = if found.len() == wide {
-                        (far as Real).sqrt()
-                    } else {
-                        radius
-                    } * (1.0 - 1e-5);
-                    *epoch_of = epoch;
-                    if found.len() > fetch {
-                        found.select_nth_unstable_by(fetch - 1, |a, b| {
-                            a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
-                        });
-                        found.truncate(fetch);
-                    }
-                    let scored = found
+        .zip(
+            cache
+                .fetched
+                .par_chunks_mut(wide)
+                .zip(cache.fetched_count.par_iter_mut())
+                .zip(
+                    cache
+                        .bound
+                        .par_iter_mut()
+                        .zip(cache.epoch_of.par_iter_mut()),
+                ),
+        )
+        .with_min_len(32)
+        .map(
+            |(
+                (((pair, gamma), ((count, outlier), ll)), o),
+                ((slots, n_fetched), (bound, epoch_of)),
+            )| {
+                // Reuse the cached list where a fresh query would return the same pairs.
+                if *epoch_of != NO_EPOCH {
+                    let fetched = &slots[..*n_fetched as usize];
+                    // Every pair outside the list is at least this far now.
+                    let unseen = *bound - deltas[*epoch_of as usize];
+                    let mut near: Vec<(Real, (u32, u32))> = fetched
                         .iter()
-                        .map(|(_, item)| {
-                            let c = spatial.candidates[*item as usize];
-                            (score(c, (o - moved[*item as usize]).norm_squared()), c)
+                        .filter_map(|&(v, j)| {
+                            let idx = candidate_index[v as usize * k + j as usize];
+                            let p = if idx == NO_EPOCH {
+                                rot[j as usize] * prob.x[v as usize]
+                                    + frame.transforms[j as usize].translation
+                            } else {
+                                moved[idx as usize]
+                            };
+                            let d2 = (o - p).norm_squared();
+                            (d2 <= radius * radius).then_some((d2, (v, j)))
                         })
                         .collect();
-                    (*count, *outlier, *ll) =
-                        finish_observation(scored, stride, outlier_score, pair, gamma);
-                },
-            );
+                    // A fresh query returns the `fetch` nearest within the radius: the same
+                    // pairs as long as no unseen pair can be nearer.
+                    let reach = if near.len() > fetch {
+                        near.select_nth_unstable_by(fetch - 1, |a, b| {
+                            a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+                        });
+                        near.truncate(fetch);
+                        near.iter().map(|n| n.0).fold(0.0, Real::max).sqrt()
+                    } else {
+                        radius
+                    };
+                    if reach <= unseen {
+                        let scored = near.into_iter().map(|(d2, c)| (score(c, d2), c)).collect();
+                        (*count, *outlier, *ll) =
+                            finish_observation(scored, stride, outlier_score, pair, gamma);
+                        return false;
+                    }
+                }
+                let tree = tree.get_or_init(build_tree);
+                let mut found: Vec<(f32, u32)> = tree
+                    .nearest_n_within::<SquaredEuclidean>(
+                        &[o.x as f32, o.y as f32, o.z as f32],
+                        radius2_32,
+                        NonZero::new(wide).expect("wide ≥ 1"),
+                        false,
+                    )
+                    .into_iter()
+                    .map(|nn| (nn.distance, nn.item))
+                    .collect();
+                for (slot, (_, item)) in slots.iter_mut().zip(&found) {
+                    *slot = spatial.candidates[*item as usize];
+                }
+                *n_fetched = found.len() as u32;
+                // Every pair nearer than `bound` was seen: the farthest found when the list
+                // is full, the search radius otherwise (less a hair for f32).
+                let far = found.iter().map(|f| f.0).fold(0.0f32, f32::max);
+                *bound = if found.len() == wide {
+                    (far as Real).sqrt()
+                } else {
+                    radius
+                } * (1.0 - 1e-5);
+                *epoch_of = epoch;
+                if found.len() > fetch {
+                    found.select_nth_unstable_by(fetch - 1, |a, b| {
+                        a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+                    });
+                    found.truncate(fetch);
+                }
+                let scored = found
+                    .iter()
+                    .map(|(_, item)| {
+                        let c = spatial.candidates[*item as usize];
+                        (score(c, (o - moved[*item as usize]).norm_squared()), c)
+                    })
+                    .collect();
+                (*count, *outlier, *ll) =
+                    finish_observation(scored, stride, outlier_score, pair, gamma);
+                true
+            },
+        )
+        .collect();
+    if queried.iter().all(|q| *q) {
+        // Every list is new: only the current epoch is in use.
+        cache.epochs.clear();
+        cache.epochs.push(frame.transforms.clone());
+        cache.epoch_of.iter_mut().for_each(|e| *e = 0);
+    } else if queried.iter().any(|q| *q) {
+        cache.epochs.push(frame.transforms.clone());
     }
 
     Gamma {

@@ -142,23 +142,27 @@ pub(crate) fn m_step(
     let beta_mass = column_sums(&spatial.beta, k);
     let beta_share: Vec<Real> = beta_mass.iter().map(|b| b / v_count as Real).collect();
 
-    let mut accs = Vec::with_capacity(window.len());
-    for (frame, gamma) in window.iter().zip(gammas) {
-        let mass = part_masses(prob, gamma);
-        let total: Real = mass.iter().sum();
-        let ratio = prob.params.starving_ratio;
-        let starving: Vec<bool> = (0..k)
-            .map(|j| {
-                ratio > 0.0
-                    && !model.retired[j]
-                    && (total <= 0.0 || mass[j] / total < ratio * beta_share[j])
-            })
-            .collect();
-        accs.push((
-            accumulate_frame(prob, model, spatial, frame, gamma, &starving),
-            starving,
-        ));
-    }
+    // Frames in parallel (each one in parallel inside), collected in window order.
+    let accs: Vec<(Vec<PartAcc>, Vec<bool>)> = window
+        .par_iter()
+        .zip(gammas.par_iter())
+        .map(|(frame, gamma)| {
+            let mass = part_masses(prob, gamma);
+            let total: Real = mass.iter().sum();
+            let ratio = prob.params.starving_ratio;
+            let starving: Vec<bool> = (0..k)
+                .map(|j| {
+                    ratio > 0.0
+                        && !model.retired[j]
+                        && (total <= 0.0 || mass[j] / total < ratio * beta_share[j])
+                })
+                .collect();
+            (
+                accumulate_frame(prob, model, spatial, frame, gamma, &starving),
+                starving,
+            )
+        })
+        .collect();
 
     // Spatial Gaussians (eqs. 17, 19, 20) from β and the γ mass on each vertex.
     let (beta_x, beta_xx) = beta_moments(prob, model, spatial);

@@ -9,6 +9,7 @@ use std::collections::VecDeque;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::mstep::{DEAD_MASS, m_step};
@@ -126,9 +127,11 @@ pub(crate) fn run(
         let mut stop_reason = StopReason::MaxIterations;
         for iteration in 0..params.max_iterations {
             let spatial = Spatial::compute(prob, &model);
+            // The window's frames in parallel too: fewer, larger parallel regions keep
+            // both threads busy when the solver itself runs on a pool thread.
             let gammas: Vec<Gamma> = window
-                .iter()
-                .zip(caches.iter_mut())
+                .par_iter()
+                .zip(caches.par_iter_mut())
                 .map(|(f, c)| e_step_frame(prob, &model, &spatial, f, Some(c)))
                 .collect();
             let ll = spatial.log_likelihood + gammas.iter().map(|g| g.log_likelihood).sum::<Real>();
