@@ -22,6 +22,7 @@ use rigidity::solver::{Silent, SolverParams, solve};
 use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
 
 const REPEATS: usize = 5;
+const THREADS: [usize; 1] = [1];
 
 struct Case {
     name: &'static str,
@@ -77,7 +78,7 @@ fn main() {
         if !filter.is_empty() && !filter.iter().any(|f| case.name.contains(f.as_str())) {
             continue;
         }
-        for threads in [1, 2] {
+        for threads in THREADS {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()

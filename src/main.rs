@@ -83,6 +83,12 @@ struct EvaluateArgs {
     /// σ annealing factor per iteration on frame entry (0: off).
     #[arg(long)]
     annealing: Option<f64>,
+    /// β below which a (part, vertex) pair is not indexed for the search.
+    #[arg(long)]
+    beta_threshold: Option<f64>,
+    /// Relative log-likelihood change that ends a frame's EM.
+    #[arg(long)]
+    tolerance: Option<f64>,
     /// Start each frame from a constant-velocity prediction.
     #[arg(long)]
     predict: bool,
@@ -135,6 +141,8 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         shared_variance: !a.per_part_sigma,
         sigma_annealing: a.annealing.unwrap_or(d.sigma_annealing),
         motion_prediction: a.predict,
+        beta_threshold: a.beta_threshold.unwrap_or(d.beta_threshold),
+        tolerance: a.tolerance.unwrap_or(d.tolerance),
         ..d
     };
     let start = Instant::now();

@@ -4,7 +4,7 @@
 
 use rigidity::evaluation::{Evaluation, evaluate};
 use rigidity::solver::{Silent, SolverParams, solve};
-use rigidity::synth::{SynthOptions, SynthSequence, cylinder};
+use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
 
 fn run(sequence: &SynthSequence, params: &SolverParams) -> Evaluation {
     let out = solve(&sequence.mesh, &sequence.frames, params, &mut Silent).expect("solves");
@@ -84,16 +84,14 @@ fn cylinder_with_noise_outliers_and_missing_data() {
 }
 
 #[test]
-fn dancer_is_tracked_past_the_papers_frame_120() {
-    // The paper lost its dancer at frame 120. The issue asks for all 200 frames; the
-    // solver reaches frame 128 before its first tracking failure (soft error > 5 %), so
-    // this guards the first 120.
-    let mut seq = rigidity::synth::dancer(&SynthOptions {
+fn dancer_is_tracked_over_all_200_frames() {
+    // The paper lost its dancer at frame 120.
+    let seq = dancer(&SynthOptions {
         seed: 1,
         points_per_frame: Some(1000),
         ..SynthOptions::default()
     });
-    seq.frames.truncate(121);
+    assert_eq!(seq.frames.len(), 200);
     let params = SolverParams {
         clusters: 13,
         window: 2,

@@ -63,8 +63,12 @@ pub struct SolverParams {
     /// Floor of σ as a fraction of the diagonal. Default 1e-4.
     pub sigma_floor: Real,
     /// A pair `(k, v)` is indexed for the search only when `β_v(k)` reaches this (the
-    /// most likely part of each vertex always is). Default 1e-3: pairs the spatial
-    /// Gaussian rules out carry no weight and crowd useful neighbours out of short lists.
+    /// most likely part of each vertex always is): pairs the spatial Gaussian rules out
+    /// carry little weight and crowd useful neighbours out of short lists. Default 1e-2,
+    /// measured: against the notes' 1e-3 it keeps the dancer (K=13, W=2) tracked over
+    /// all 200 frames (max soft error 4.8 % instead of a failure at frame 129) and
+    /// lowers the noisy cylinder's soft error from 1.51 % to 1.49 %; 5e-2 broke one noisy
+    /// cylinder seed.
     pub beta_threshold: Real,
     /// A part whose share of the observation mass in a frame falls below this fraction of
     /// its share of β follows the rigid motion observed on its own β region instead of its
@@ -99,7 +103,7 @@ impl Default for SolverParams {
             outlier_rate: 0.1,
             sigma_reset: 0.05,
             sigma_floor: 1e-4,
-            beta_threshold: 1e-3,
+            beta_threshold: 1e-2,
             starving_ratio: 0.25,
             covariance_ridge: 1e-3,
             sigma_annealing: 0.0,
