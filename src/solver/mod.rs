@@ -23,14 +23,14 @@
 //!
 //! ## One EM iteration over the window
 //!
-//! - **E-step** ([`estep`], eqs. 12–14, in log space):
+//! - **E-step** (`estep.rs`, eqs. 12–14, in log space):
 //!   `a_v(k) = log π_k + log N(X_v; μ_k, Σ_k)`, `β_v(k) = softmax_k a_v(k)`;
 //!   `s_o(k, v) = a_v(k) + log((1 − α)/|V|) + log N(O_o; R_k X_v + t_k, σ_k² I)`,
 //!   `s_o(∅) = log α − 2 log Vol`, `γ_o = softmax(s_o)`. Sparse (§5.1): each
 //!   observation keeps its best `neighbors` pairs, found by a k-d tree query over the
 //!   moved positions `R_k X_v + t_k` of the pairs whose `β_v(k)` is not negligible,
 //!   fetching `fetch` candidates and rescoring them with the full `s`.
-//! - **M-step** ([`mstep`], eqs. 16–27): `N_k = Σ_v β_v(k) + Σ γ(k, ·)`,
+//! - **M-step** (`mstep.rs`, eqs. 16–27): `N_k = Σ_v β_v(k) + Σ γ(k, ·)`,
 //!   `π_k = N_k / Σ_j N_j`; `μ_k, Σ_k` the weighted moments of `X_v` under those
 //!   weights, plus a ridge; `α^t` the mean outlier posterior; `T_k^t` by weighted
 //!   Procrustes ([`procrustes`], eqs. 22–26, reflection-safe); `σ² = Σ γ ‖O − R X − t‖²
@@ -38,7 +38,7 @@
 //! - **Log-likelihood** `L = Σ_v logsumexp_k a_v(k) + Σ_{t,o} logsumexp s_o(·)`, recorded
 //!   every iteration; EM stops when its relative change falls below `tolerance`.
 //!
-//! ## Sequences (paper §5.2, [`sequence`])
+//! ## Sequences (paper §5.2, `sequence.rs`)
 //!
 //! Every `frame_step`-th frame enters a window of `window` frames, starting from the
 //! previous frame's transforms (identity for the first); EM runs over the window; the
@@ -50,10 +50,28 @@
 //! - σ is raised to at least σ0 (`sigma_reset` × diagonal) whenever a frame enters.
 //! - A part whose share of a frame's observation mass falls below `starving_ratio` ×
 //!   its share of β takes the rigid motion observed on its own β region (weights
-//!   `β_v(k) Σ_j γ_o(j, v)`) instead of its starved fit.
+//!   `β_v(k) Σ_j γ_o(j, v)`) instead of its starved fit — but only when that region fit
+//!   explains the region's pairs within 4 σ² (unguarded, it snapped the dancer's raised
+//!   arms back onto the torso through pairs taken at rest-pose shoulder vertices).
 //! - A part whose mass `N_k` collapses is re-seeded where the fit is worst, and
 //!   retired (reported in [`SolverOutput::events`]) after
-//!   [`sequence::MAX_RESEEDS`] re-seeds.
+//!   [`MAX_RESEEDS`] re-seeds.
+//! - π is normalised by `Σ_j N_j`; Procrustes is reflection-safe; σ² divides by `3 Σ γ`;
+//!   Σ_k has a ridge; α stays in `[1e-6, 1 − 1e-6]`.
+//! - The outlier class uses one volume for the reference space and, per frame, the box
+//!   of that frame's points for the observation space.
+//! - Optional, off by default (measured, not better on our data): deterministic
+//!   annealing of σ on frame entry (`sigma_annealing`) and a constant-velocity start
+//!   (`motion_prediction`).
+//!
+//! ## Speed
+//!
+//! The k-d tree holds f32 copies of the moved pairs and is searched within 8σ; every
+//! kept pair is rescored in f64. A per-frame search cache (`estep.rs`) keeps 1.5 × `fetch`
+//! pairs per observation with the transforms they were found under; while every pair
+//! has moved less than the gap to the unseen ones, the cached list provably equals a
+//! fresh query's and the tree is not searched (about 80 % of the queries on the
+//! cylinder).
 //!
 //! ## Determinism
 //!
