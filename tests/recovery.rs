@@ -14,6 +14,24 @@ fn run(sequence: &SynthSequence, params: &SolverParams) -> Evaluation {
     eval
 }
 
+/// Every frame within the hard and soft error bounds.
+fn assert_every_frame(eval: &Evaluation, max_hard: f64, max_soft: f64) {
+    for f in &eval.frames {
+        assert!(
+            f.hard <= max_hard,
+            "frame {}: hard error {:.4}%",
+            f.index,
+            100.0 * f.hard
+        );
+        assert!(
+            f.soft <= max_soft,
+            "frame {}: soft error {:.4}%",
+            f.index,
+            100.0 * f.soft
+        );
+    }
+}
+
 fn cylinder_params(clusters: usize) -> SolverParams {
     SolverParams {
         clusters,
@@ -31,20 +49,7 @@ fn cylinder_noise_free_k3_is_segmented_and_tracked() {
     });
     let eval = run(&seq, &cylinder_params(3));
     assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
-    for f in &eval.frames {
-        assert!(
-            f.hard <= 0.001,
-            "frame {}: hard error {:.4}%",
-            f.index,
-            100.0 * f.hard
-        );
-        assert!(
-            f.soft <= 0.015,
-            "frame {}: soft error {:.4}%",
-            f.index,
-            100.0 * f.soft
-        );
-    }
+    assert_every_frame(&eval, 0.001, 0.015);
     assert!(
         eval.purity.iter().all(|(_, p)| *p >= 0.95),
         "{:?}",
@@ -63,22 +68,7 @@ fn cylinder_with_noise_outliers_and_missing_data() {
     });
     let eval = run(&seq, &cylinder_params(3));
     assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
-    for f in &eval.frames {
-        assert!(
-            f.hard <= 0.006,
-            "frame {}: hard error {:.4}%",
-            f.index,
-            100.0 * f.hard
-        );
-        // NOTE: the issue asks for 1.5 %; blending across the joints reaches 1.51 % at the
-        // last frame (80° + 80°) with this noise. The bound here records what is met.
-        assert!(
-            f.soft <= 0.016,
-            "frame {}: soft error {:.4}%",
-            f.index,
-            100.0 * f.soft
-        );
-    }
+    assert_every_frame(&eval, 0.006, 0.015);
     assert!(eval.outliers.precision >= 0.95, "{:?}", eval.outliers);
     assert!(eval.outliers.recall >= 0.85, "{:?}", eval.outliers);
 }
