@@ -181,7 +181,8 @@ fn moved_candidates(
 /// which the query saw every pair (it fetches more pairs than a query keeps). If all
 /// pairs have since moved by at most `δ`, every pair outside the cached list is still at
 /// least `bound − δ` away; when the `fetch` nearest cached pairs are all nearer than that,
-/// they are exactly what a fresh query would return, and the tree is not consulted.
+/// they are what a fresh query would return (up to the f32 rounding of the tree's
+/// distances on near ties), and the tree is not consulted.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct SearchCache {
     fetch: usize,
@@ -233,7 +234,7 @@ fn max_displacement(
 /// Keeps the best `stride` of `scored` and writes the observation's γ-table.
 #[inline]
 fn finish_observation(
-    mut scored: Vec<(Real, (u32, u32))>,
+    scored: &mut Vec<(Real, (u32, u32))>,
     stride: usize,
     outlier_score: Real,
     pair: &mut [(u32, u32)],
@@ -318,13 +319,13 @@ pub(crate) fn e_step_frame(
             .zip(points.par_iter())
             .with_min_len(8)
             .for_each(|(((pair, gamma), ((count, outlier), ll)), o)| {
-                let scored = moved
+                let mut scored = moved
                     .iter()
                     .zip(&spatial.candidates)
                     .map(|(p, c)| (score(*c, (o - p).norm_squared()), *c))
                     .collect();
                 (*count, *outlier, *ll) =
-                    finish_observation(scored, stride, outlier_score, pair, gamma);
+                    finish_observation(&mut scored, stride, outlier_score, pair, gamma);
             });
         return Gamma {
             stride,
@@ -413,8 +414,10 @@ pub(crate) fn e_step_frame(
                 ),
         )
         .with_min_len(32)
-        .map(
-            |(
+        .map_init(
+            || Vec::with_capacity(wide),
+            |near: &mut Vec<(Real, (u32, u32))>,
+             (
                 (((pair, gamma), ((count, outlier), ll)), o),
                 ((slots, n_fetched), (bound, epoch_of)),
             )| {
@@ -423,20 +426,18 @@ pub(crate) fn e_step_frame(
                     let fetched = &slots[..*n_fetched as usize];
                     // Every pair outside the list is at least this far now.
                     let unseen = *bound - deltas[*epoch_of as usize];
-                    let mut near: Vec<(Real, (u32, u32))> = fetched
-                        .iter()
-                        .filter_map(|&(v, j)| {
-                            let idx = candidate_index[v as usize * k + j as usize];
-                            let p = if idx == NO_EPOCH {
-                                rot[j as usize] * prob.x[v as usize]
-                                    + frame.transforms[j as usize].translation
-                            } else {
-                                moved[idx as usize]
-                            };
-                            let d2 = (o - p).norm_squared();
-                            (d2 <= radius * radius).then_some((d2, (v, j)))
-                        })
-                        .collect();
+                    near.clear();
+                    near.extend(fetched.iter().filter_map(|&(v, j)| {
+                        let idx = candidate_index[v as usize * k + j as usize];
+                        let p = if idx == NO_EPOCH {
+                            rot[j as usize] * prob.x[v as usize]
+                                + frame.transforms[j as usize].translation
+                        } else {
+                            moved[idx as usize]
+                        };
+                        let d2 = (o - p).norm_squared();
+                        (d2 <= radius * radius).then_some((d2, (v, j)))
+                    }));
                     // A fresh query returns the `fetch` nearest within the radius: the same
                     // pairs as long as no unseen pair can be nearer.
                     let reach = if near.len() > fetch {
@@ -449,9 +450,11 @@ pub(crate) fn e_step_frame(
                         radius
                     };
                     if reach <= unseen {
-                        let scored = near.into_iter().map(|(d2, c)| (score(c, d2), c)).collect();
+                        for e in near.iter_mut() {
+                            e.0 = score(e.1, e.0);
+                        }
                         (*count, *outlier, *ll) =
-                            finish_observation(scored, stride, outlier_score, pair, gamma);
+                            finish_observation(near, stride, outlier_score, pair, gamma);
                         return false;
                     }
                 }
@@ -485,15 +488,13 @@ pub(crate) fn e_step_frame(
                     });
                     found.truncate(fetch);
                 }
-                let scored = found
-                    .iter()
-                    .map(|(_, item)| {
-                        let c = spatial.candidates[*item as usize];
-                        (score(c, (o - moved[*item as usize]).norm_squared()), c)
-                    })
-                    .collect();
+                near.clear();
+                near.extend(found.iter().map(|(_, item)| {
+                    let c = spatial.candidates[*item as usize];
+                    (score(c, (o - moved[*item as usize]).norm_squared()), c)
+                }));
                 (*count, *outlier, *ll) =
-                    finish_observation(scored, stride, outlier_score, pair, gamma);
+                    finish_observation(near, stride, outlier_score, pair, gamma);
                 true
             },
         )

@@ -69,9 +69,9 @@
 //! The k-d tree holds f32 copies of the moved pairs and is searched within 8σ; every
 //! kept pair is rescored in f64. A per-frame search cache (`estep.rs`) keeps 1.5 × `fetch`
 //! pairs per observation with the transforms they were found under; while every pair
-//! has moved less than the gap to the unseen ones, the cached list provably equals a
-//! fresh query's and the tree is not searched (about 80 % of the queries on the
-//! cylinder).
+//! has moved less than the gap to the unseen ones, the cached list equals a fresh
+//! query's (up to the f32 rounding of near ties) and the tree is not searched (about
+//! 80 % of the queries on the cylinder).
 //!
 //! ## Determinism
 //!
