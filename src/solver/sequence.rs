@@ -356,6 +356,7 @@ fn handle_dead_parts(
 ) {
     let k = prob.k;
     let frame_index = window.back().expect("window is not empty").index;
+    let mut taken = Vec::new();
     for j in 0..k {
         if model.retired[j] || mass[j] > DEAD_MASS {
             continue;
@@ -370,8 +371,15 @@ fn handle_dead_parts(
                 kind: PartEventKind::Retired,
             });
         } else {
-            let vertex = worst_fit_vertex(prob, window.back().expect("not empty"), newest_gamma)
-                .unwrap_or_else(|| rng.random_range(0..prob.x.len()));
+            // Parts re-seeded in the same step go to different places.
+            let vertex = worst_fit_vertex(
+                prob,
+                window.back().expect("not empty"),
+                newest_gamma,
+                &taken,
+            )
+            .unwrap_or_else(|| rng.random_range(0..prob.x.len()));
+            taken.push(vertex);
             let owner = {
                 let row = spatial.beta_row(vertex, k);
                 let mut masked = row.to_vec();
@@ -400,7 +408,12 @@ fn handle_dead_parts(
 
 /// The most likely vertex of the inlier observation that the model explains worst:
 /// the largest `(1 − γ(∅)) ‖O − E[model position]‖²` in the newest frame.
-fn worst_fit_vertex(prob: &Problem, frame: &WindowFrame, gamma: &Gamma) -> Option<usize> {
+fn worst_fit_vertex(
+    prob: &Problem,
+    frame: &WindowFrame,
+    gamma: &Gamma,
+    taken: &[usize],
+) -> Option<usize> {
     let rot = rotations(frame);
     let points = &prob.frames[frame.index].points;
     let mut worst: Option<(usize, Real)> = None;
@@ -415,7 +428,7 @@ fn worst_fit_vertex(prob: &Problem, frame: &WindowFrame, gamma: &Gamma) -> Optio
                 best = (v, g);
             }
         }
-        if mass <= 0.0 {
+        if mass <= 0.0 || taken.contains(&best.0) {
             continue;
         }
         let score = (1.0 - gamma.outlier[o]) * (obs - expected / mass).norm_squared();

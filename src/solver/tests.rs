@@ -321,4 +321,15 @@ fn a_part_with_nothing_to_explain_never_produces_nan() {
     }
     let weights: Real = out.parts.iter().map(|p| p.weight).sum();
     assert!((weights - 1.0).abs() < 1e-9);
+    // 40 parts on a two-part bar: some die, and each death is handled and reported.
+    assert!(
+        !out.events.is_empty(),
+        "no part died: the test does not exercise it"
+    );
+    for e in &out.events {
+        if e.kind == PartEventKind::Retired {
+            assert_eq!(out.parts[e.part].status, PartStatus::Retired);
+            assert_eq!(out.parts[e.part].weight, 0.0);
+        }
+    }
 }
