@@ -74,8 +74,11 @@ fn cylinder_with_noise_outliers_and_missing_data() {
 }
 
 #[test]
-fn dancer_is_tracked_over_all_200_frames() {
-    // The paper lost its dancer at frame 120.
+fn dancer_seed_1_is_tracked_over_all_200_frames() {
+    // The paper lost its dancer at frame 120. NOTE: this configuration (seed 1, K=13,
+    // W=2) is tracked over all 200 frames, but it is not robust yet: seeds 2 and 3 fail
+    // at frames 25 and 96, K=15 at 83, K=10 at 37 (issue 2's notes). It guards what
+    // works against regressions.
     let seq = dancer(&SynthOptions {
         seed: 1,
         points_per_frame: Some(1000),
