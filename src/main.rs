@@ -89,6 +89,9 @@ struct EvaluateArgs {
     /// Relative log-likelihood change that ends a frame's EM.
     #[arg(long)]
     tolerance: Option<f64>,
+    /// Weight of the per-vertex motion evidence in the segmentation (0: off).
+    #[arg(long)]
+    evidence: Option<f64>,
     /// Start each frame from a constant-velocity prediction.
     #[arg(long)]
     predict: bool,
@@ -143,6 +146,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         motion_prediction: a.predict,
         beta_threshold: a.beta_threshold.unwrap_or(d.beta_threshold),
         tolerance: a.tolerance.unwrap_or(d.tolerance),
+        motion_evidence: a.evidence.unwrap_or(d.motion_evidence),
         ..d
     };
     let start = Instant::now();

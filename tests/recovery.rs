@@ -74,11 +74,31 @@ fn cylinder_with_noise_outliers_and_missing_data() {
 }
 
 #[test]
-fn dancer_seed_1_is_tracked_over_all_200_frames() {
-    // The paper lost its dancer at frame 120. NOTE: this configuration (seed 1, K=13,
-    // W=2) is tracked over all 200 frames, but it is not robust yet: seeds 2 and 3 fail
-    // at frames 25 and 96, K=15 at 83, K=10 at 37 (issue 2's notes). It guards what
-    // works against regressions.
+fn cylinder_with_k6_over_estimate_keeps_parts_inside_segments() {
+    let seq = cylinder(&SynthOptions {
+        seed: 1,
+        ..SynthOptions::default()
+    });
+    let eval = run(&seq, &cylinder_params(6));
+    for f in &eval.frames {
+        assert!(
+            f.soft <= 0.015,
+            "frame {}: soft error {:.4}%",
+            f.index,
+            100.0 * f.soft
+        );
+    }
+    assert!(
+        eval.purity.iter().all(|(_, p)| *p >= 0.95),
+        "{:?}",
+        eval.purity
+    );
+}
+
+fn dancer_tracked_over_all_frames(clusters: usize) {
+    // The paper lost its dancer at frame 120. NOTE: seed 1 at K=13 and K=15 (W=2) is
+    // tracked over all 200 frames, as are W=1 and W=3 and K=15 with seeds 2 and 3; K=13
+    // with seed 2 still fails at frame 47 and K=10 (below the 13 true parts) at 40.
     let seq = dancer(&SynthOptions {
         seed: 1,
         points_per_frame: Some(1000),
@@ -86,7 +106,7 @@ fn dancer_seed_1_is_tracked_over_all_200_frames() {
     });
     assert_eq!(seq.frames.len(), 200);
     let params = SolverParams {
-        clusters: 13,
+        clusters,
         window: 2,
         seed: 1,
         ..SolverParams::default()
@@ -98,4 +118,14 @@ fn dancer_seed_1_is_tracked_over_all_200_frames() {
         "max soft {:.3}%",
         100.0 * eval.max_soft()
     );
+}
+
+#[test]
+fn dancer_k13_is_tracked_over_all_200_frames() {
+    dancer_tracked_over_all_frames(13);
+}
+
+#[test]
+fn dancer_k15_is_tracked_over_all_200_frames() {
+    dancer_tracked_over_all_frames(15);
 }

@@ -1,6 +1,7 @@
 //! The E-step (paper eqs. 12–14), in log space, with sparse γ-tables (§5.1).
 //!
-//! - [`Spatial::compute`] evaluates `a_v(k) = log π_k + log N(X_v; μ_k, Σ_k)` for every
+//! - [`Spatial::compute`] evaluates `a_v(k) = log π_k + log N(X_v; μ_k, Σ_k) + E_v(k)`
+//!   (`E_v(k)`: the motion evidence, see [`super::SolverParams::motion_evidence`]) for every
 //!   vertex and part, the β-tables (eq. 12) and the list of *indexed* pairs `(v, k)`
 //!   whose `β_v(k)` is not negligible.
 //! - [`e_step_frame`] fills one frame's γ-tables (eqs. 13–14): for every observation
@@ -53,13 +54,14 @@ impl Spatial {
             .par_chunks_mut(k)
             .zip(beta.par_chunks_mut(k))
             .zip(prob.x.par_iter())
+            .zip(model.evidence.par_chunks(k))
             .with_min_len(256)
-            .map(|((a_row, b_row), x)| {
+            .map(|(((a_row, b_row), x), e_row)| {
                 for j in 0..k {
                     a_row[j] = if model.retired[j] {
                         Real::NEG_INFINITY
                     } else {
-                        model.log_pi[j] + model.gauss[j].log_density(x)
+                        model.log_pi[j] + model.gauss[j].log_density(x) + e_row[j]
                     };
                 }
                 let l = log_sum_exp(a_row.iter().copied());

@@ -53,6 +53,12 @@
 //!   `β_v(k) Σ_j γ_o(j, v)`) instead of its starved fit — but only when that region fit
 //!   explains the region's pairs within 4 σ² (unguarded, it snapped the dancer's raised
 //!   arms back onto the torso through pairs taken at rest-pose shoulder vertices).
+//! - β also carries per-vertex motion evidence: each frame leaving the window scores, from
+//!   its final γ, how close every part's transform carries each observed vertex to its
+//!   observation, and the sum enters `a_v(k)` ([`SolverParams::motion_evidence`]). A
+//!   re-seeded part copies its owner's evidence and, in the frames already final, its
+//!   owner's transforms. The spatial Gaussians alone cannot express a rigid part: fitted
+//!   to the vertex layout, they split large parts and merge small neighbours.
 //! - A part whose mass `N_k` collapses is re-seeded where the fit is worst, and
 //!   retired (reported in [`SolverOutput::events`]) after
 //!   [`MAX_RESEEDS`] re-seeds.
@@ -60,9 +66,12 @@
 //!   Σ_k has a ridge; α stays in `[1e-6, 1 − 1e-6]`.
 //! - The outlier class uses one volume for the reference space and, per frame, the box
 //!   of that frame's points for the observation space.
-//! - Optional, off by default (measured, not better on our data): deterministic
-//!   annealing of σ on frame entry (`sigma_annealing`) and a constant-velocity start
-//!   (`motion_prediction`).
+//! - Deterministic annealing of σ on frame entry (`sigma_annealing`): σ may not fall
+//!   below σ0 · 0.7^(i+1) at iteration i of a frame's EM, so transforms settle at a
+//!   coarse scale before correspondences sharpen (it keeps short tube-like parts from
+//!   locking into a spin).
+//! - Optional, off by default (measured, not better on our data): a constant-velocity
+//!   start (`motion_prediction`).
 //!
 //! ## Speed
 //!

@@ -63,12 +63,12 @@ pub struct SolverParams {
     /// Floor of σ as a fraction of the diagonal. Default 1e-4.
     pub sigma_floor: Real,
     /// A pair `(k, v)` is indexed for the search only when `β_v(k)` reaches this (the
-    /// most likely part of each vertex always is): pairs the spatial Gaussian rules out
-    /// carry little weight and crowd useful neighbours out of short lists. Default 1e-2,
-    /// measured: against the notes' 1e-3 it keeps the dancer (K=13, W=2) tracked over
-    /// all 200 frames (max soft error 4.8 % instead of a failure at frame 129) and
-    /// lowers the noisy cylinder's soft error from 1.51 % to 1.49 %; 5e-2 broke one noisy
-    /// cylinder seed.
+    /// most likely part of each vertex always is): pairs the spatial prior rules out carry
+    /// little weight and crowd useful neighbours out of short lists. Default 1e-3 (the
+    /// notes'); indexing every pair (0) lost the dancer at frame 20 and cost 2.5× per
+    /// iteration. Without motion evidence 1e-2 tracked the dancer better; with it, 1e-3
+    /// gives the lower errors (dancer 1.5 % against 3.4 % soft, cylinder K=6 0.57 % against
+    /// 0.76 %).
     pub beta_threshold: Real,
     /// A part whose share of the observation mass in a frame falls below this fraction of
     /// its share of β follows the rigid motion observed on its own β region instead of its
@@ -78,7 +78,10 @@ pub struct SolverParams {
     pub covariance_ridge: Real,
     /// Deterministic annealing of σ on frame entry: during the EM of a frame that just
     /// entered, σ may not fall below `σ0 · sigma_annealing^(i+1)` at iteration i, so the
-    /// transforms settle at a coarse scale before correspondences sharpen. 0 disables it.
+    /// transforms settle at a coarse scale before correspondences sharpen. Default 0.7:
+    /// with it the cylinder with K=6 is tracked (soft error 0.57 %, every part ≥ 99.7 %
+    /// inside one segment; without it, a failure at frame 16); it costs about twice the
+    /// iterations per frame. 0 disables it.
     pub sigma_annealing: Real,
     /// A frame entering the window starts from a constant-velocity prediction of the two
     /// previous frames' transforms (clamped to σ0 of motion per part) instead of a copy of
@@ -86,6 +89,13 @@ pub struct SolverParams {
     pub motion_prediction: bool,
     /// Candidate search strategy. Default [`CandidateSearch::KdTree`].
     pub search: CandidateSearch,
+    /// Weight λ of the per-vertex motion evidence in the segmentation. Every frame that
+    /// leaves the window adds, for each observation o and vertex v it may be (weight
+    /// `w = Σ_j γ_o(j, v)`), `−λ w min(d², 4 σ0²) / (2 σ0²)` to `a_v(k)`, d the distance
+    /// from `R_k X_v + t_k` to `O_o` (each row shifted so that its best part has 0): β
+    /// then follows the motion each vertex was seen to make, not only the spatial
+    /// Gaussians. Default 3; 0 disables it (the paper's model).
+    pub motion_evidence: Real,
 }
 
 impl Default for SolverParams {
@@ -103,12 +113,13 @@ impl Default for SolverParams {
             outlier_rate: 0.1,
             sigma_reset: 0.05,
             sigma_floor: 1e-4,
-            beta_threshold: 1e-2,
+            beta_threshold: 1e-3,
             starving_ratio: 0.25,
             covariance_ridge: 1e-3,
-            sigma_annealing: 0.0,
+            sigma_annealing: 0.7,
             motion_prediction: false,
             search: CandidateSearch::KdTree,
+            motion_evidence: 3.0,
         }
     }
 }
@@ -214,6 +225,12 @@ impl SolverParams {
             return bad(
                 "starving_ratio",
                 format!("must be in [0, 1], got {}", self.starving_ratio),
+            );
+        }
+        if !(self.motion_evidence.is_finite() && self.motion_evidence >= 0.0) {
+            return bad(
+                "motion_evidence",
+                format!("must be finite and ≥ 0, got {}", self.motion_evidence),
             );
         }
         Ok(())

@@ -49,6 +49,7 @@ pub(crate) fn initial_model(prob: &Problem, rng: &mut ChaCha8Rng) -> Model {
         sigma2: vec![prob.sigma2_reset(); k],
         retired: vec![false; k],
         reseeds: vec![0; k],
+        evidence: vec![0.0; prob.x.len() * k],
     }
 }
 
@@ -109,7 +110,9 @@ pub(crate) fn run(
         if window.len() == params.window {
             let leaving = window.pop_front().expect("window is full");
             caches.pop_front();
-            finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving));
+            let (fin, gamma) = finalize(prob, &model, &leaving);
+            finalized[leaving.ordinal] = Some(fin);
+            accumulate_evidence(prob, &mut model, &leaving, &gamma);
         }
         window.push_back(WindowFrame {
             index,
@@ -167,7 +170,7 @@ pub(crate) fn run(
                 &gammas,
                 annealed,
             );
-            handle_dead_parts(
+            let reseeded = handle_dead_parts(
                 prob,
                 &mut model,
                 &spatial,
@@ -177,6 +180,13 @@ pub(crate) fn run(
                 &mut rng,
                 &mut events,
             );
+            // A re-seeded part is a copy of its owner: in the frames already final too,
+            // so that its history agrees with the motion evidence it inherits.
+            for (j, owner) in reseeded {
+                for f in finalized.iter_mut().flatten() {
+                    f.transforms[j] = f.transforms[owner];
+                }
+            }
         }
         runs[ordinal] = Some(EntryRun {
             iterations: trace.len(),
@@ -186,7 +196,7 @@ pub(crate) fn run(
         });
     }
     while let Some(leaving) = window.pop_front() {
-        finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving));
+        finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving).0);
     }
 
     let spatial = Spatial::compute(prob, &model);
@@ -284,7 +294,8 @@ fn deform(prob: &Problem, spatial: &Spatial, transforms: &[RigidTransform]) -> V
 }
 
 /// The outputs of a frame leaving the window, from a last E-step with the current model.
-fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> Finalized {
+/// Returns the frame's final γ too, for the motion evidence.
+fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> (Finalized, Gamma) {
     let spatial = Spatial::compute(prob, model);
     let gamma = e_step_frame(prob, model, &spatial, frame, None);
     let rot = rotations(frame);
@@ -328,7 +339,7 @@ fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> Finalized {
             .sum::<Real>()
             .sqrt()
     };
-    Finalized {
+    let fin = Finalized {
         transforms: frame.transforms.clone(),
         sigma,
         alpha: frame.alpha,
@@ -337,8 +348,69 @@ fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> Finalized {
         } else {
             0.0
         },
-        outlier_probability: gamma.outlier,
+        outlier_probability: gamma.outlier.clone(),
         vertex_of_observation,
+    };
+    (fin, gamma)
+}
+
+/// Upper bound of one observation's squared distance in the motion evidence, in σ0²: far
+/// is far, however far (outliers, parts on the other side of a joint).
+const EVIDENCE_CLIP: Real = 4.0;
+
+/// Adds a frame leaving the window to the motion evidence, from its final γ: every
+/// observation o and vertex v it may be (`w = Σ_j γ_o(j, v)`: vertices compete for an
+/// observation, parts do not) add `−λ w min(d², EVIDENCE_CLIP σ0²) / (2 σ0²)` to
+/// `E_v(k)` for every active part k, d the distance from `R_k X_v + t_k` to `O_o`; then
+/// each row that changed is shifted so that its best part has 0 (only differences between
+/// parts matter to β). Unobserved vertices are left as they are. Nearest-observation
+/// distances instead of γ were measured worse: a wrong part can carry a vertex near a joint
+/// onto the neighbouring part's surface.
+fn accumulate_evidence(prob: &Problem, model: &mut Model, frame: &WindowFrame, gamma: &Gamma) {
+    let lambda = prob.params.motion_evidence;
+    let points = &prob.frames[frame.index].points;
+    if lambda <= 0.0 || points.is_empty() {
+        return;
+    }
+    let k = prob.k;
+    let rot = rotations(frame);
+    let s2 = prob.sigma2_reset();
+    let mut touched = vec![false; prob.x.len()];
+    let mut on_vertex: Vec<(usize, Real)> = Vec::new();
+    for (o, obs) in points.iter().enumerate() {
+        // γ summed over the parts that propose the same vertex: the probability that
+        // this observation is that vertex (vertices compete, parts do not).
+        on_vertex.clear();
+        for ((v, _), g) in gamma.entries(o) {
+            match on_vertex.iter_mut().find(|(w, _)| *w == v) {
+                Some(e) => e.1 += g,
+                None => on_vertex.push((v, g)),
+            }
+        }
+        for &(v, w) in &on_vertex {
+            touched[v] = true;
+            let x = &prob.x[v];
+            let row = &mut model.evidence[v * k..(v + 1) * k];
+            for j in 0..k {
+                if model.retired[j] {
+                    continue;
+                }
+                let d2 = (obs - (rot[j] * x + frame.transforms[j].translation)).norm_squared();
+                row[j] -= lambda * w * d2.min(EVIDENCE_CLIP * s2) / (2.0 * s2);
+            }
+        }
+    }
+    for (v, row) in model.evidence.chunks_mut(k).enumerate() {
+        if !touched[v] {
+            continue;
+        }
+        let best = (0..k)
+            .filter(|j| !model.retired[*j])
+            .map(|j| row[j])
+            .fold(Real::NEG_INFINITY, Real::max);
+        if best.is_finite() {
+            row.iter_mut().for_each(|e| *e -= best);
+        }
     }
 }
 
@@ -353,8 +425,9 @@ fn handle_dead_parts(
     mass: &[Real],
     rng: &mut ChaCha8Rng,
     events: &mut Vec<PartEvent>,
-) {
+) -> Vec<(usize, usize)> {
     let k = prob.k;
+    let mut reseeded = Vec::new();
     let frame_index = window.back().expect("window is not empty").index;
     let mut taken = Vec::new();
     for j in 0..k {
@@ -393,7 +466,12 @@ fn handle_dead_parts(
             for f in window.iter_mut() {
                 f.transforms[j] = f.transforms[owner];
             }
+            // It takes the owner's motion, so it takes the owner's motion evidence too.
+            for row in model.evidence.chunks_mut(k) {
+                row[j] = row[owner];
+            }
             model.reseeds[j] += 1;
+            reseeded.push((j, owner));
             events.push(PartEvent {
                 frame: frame_index,
                 part: j,
@@ -404,6 +482,7 @@ fn handle_dead_parts(
         let norm = log_sum_exp(model.log_pi.iter().copied());
         model.log_pi.iter_mut().for_each(|l| *l -= norm);
     }
+    reseeded
 }
 
 /// The most likely vertex of the inlier observation that the model explains worst:

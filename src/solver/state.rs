@@ -83,6 +83,9 @@ pub(crate) struct Model {
     pub retired: Vec<bool>,
     /// How many times each part was re-seeded.
     pub reseeds: Vec<u32>,
+    /// Per-vertex motion evidence `E_v(k)`, row-major `V × K`, added to `a_v(k)`: how
+    /// well part k's finalized transforms carried vertex v onto the observations.
+    pub evidence: Vec<Real>,
 }
 
 /// A frame of the sliding window: its transforms `T_k^t` and outlier rate `α^t`.

@@ -169,6 +169,7 @@ fn dense_em_never_decreases_the_log_likelihood() {
         // The rules that step outside EM (starving parts) and the ridge bend the
         // monotonicity guarantee; switch them off to check the EM itself.
         starving_ratio: 0.0,
+        sigma_annealing: 0.0,
         covariance_ridge: 1e-9,
         tolerance: 0.0,
         max_iterations: 15,
