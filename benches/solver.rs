@@ -22,7 +22,7 @@ use rigidity::solver::{Silent, SolverParams, solve};
 use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
 
 const REPEATS: usize = 5;
-const THREADS: [usize; 1] = [1];
+const THREADS: [usize; 2] = [1, 2];
 
 struct Case {
     name: &'static str,

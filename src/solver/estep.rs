@@ -41,6 +41,8 @@ pub(crate) struct Spatial {
     /// The pairs the γ-tables choose from: `indexed` for the k-d tree search, every
     /// active pair for the dense search.
     pub candidates: Vec<(u32, u32)>,
+    /// Position of pair `(v, k)` in `candidates` at `v * K + k` (`u32::MAX`: absent).
+    pub candidate_index: Vec<u32>,
 }
 
 impl Spatial {
@@ -94,7 +96,12 @@ impl Spatial {
                 .filter(|(_, j)| !model.retired[*j as usize])
                 .collect(),
         };
+        let mut candidate_index = vec![u32::MAX; v_count * k];
+        for (i, (v, j)) in candidates.iter().enumerate() {
+            candidate_index[*v as usize * k + *j as usize] = i as u32;
+        }
         Self {
+            candidate_index,
             a,
             beta,
             log_likelihood,
@@ -373,10 +380,6 @@ pub(crate) fn e_step_frame(
     let radius = SEARCH_RADIUS * sigma2_max.sqrt();
 
     // Where each pair's moved position sits in `moved` (NO_EPOCH: not a candidate now).
-    let mut candidate_index = vec![NO_EPOCH; prob.x.len() * k];
-    for (i, (v, j)) in spatial.candidates.iter().enumerate() {
-        candidate_index[*v as usize * k + *j as usize] = i as u32;
-    }
     // NOTE: the tree holds f32 copies: it only has to find the candidates, and f32 halves
     // the memory traffic of its leaf scans. Kept pairs are rescored in f64. It is built
     // by the first observation that needs it, if any does.
@@ -392,7 +395,7 @@ pub(crate) fn e_step_frame(
     // A query made now belongs to a new epoch; it is dropped again if nobody queries.
     let epoch = cache.epochs.len() as u32;
     let deltas = &deltas;
-    let candidate_index = &candidate_index;
+    let candidate_index = &spatial.candidate_index;
     let queried: Vec<bool> = pair
         .par_chunks_mut(stride)
         .zip(gamma.par_chunks_mut(stride))
