@@ -427,10 +427,15 @@ pub(crate) fn e_step_frame(
                 ((slots, n_fetched), (bound, epoch_of)),
             )| {
                 // Reuse the cached list where a fresh query would return the same pairs.
-                if *epoch_of != NO_EPOCH {
+                // Every pair outside the cached list is at least `unseen` away now; when
+                // the pairs moved more than that, the list cannot be reused.
+                let unseen = if *epoch_of == NO_EPOCH {
+                    Real::NEG_INFINITY
+                } else {
+                    *bound - deltas[*epoch_of as usize]
+                };
+                if unseen > 0.0 {
                     let fetched = &slots[..*n_fetched as usize];
-                    // Every pair outside the list is at least this far now.
-                    let unseen = *bound - deltas[*epoch_of as usize];
                     near.clear();
                     near.extend(fetched.iter().filter_map(|&(v, j)| {
                         let idx = candidate_index[v as usize * k + j as usize];
