@@ -200,6 +200,9 @@ pub(crate) struct SearchCache {
     fetched: Vec<(u32, u32)>,
     fetched_count: Vec<u32>,
     bound: Vec<Real>,
+    /// Per observation: the distance of the `fetch`-th nearest pair at query time and of
+    /// the next one (the first `fetch` slots hold the nearest, in any order).
+    split: Vec<(Real, Real)>,
 }
 
 /// Epochs kept before the cache is cleared.
@@ -216,6 +219,7 @@ impl SearchCache {
         self.fetched = vec![(0, 0); n_obs * fetch];
         self.fetched_count = vec![0; n_obs];
         self.bound = vec![0.0; n_obs];
+        self.split = vec![(0.0, 0.0); n_obs];
     }
 }
 
@@ -415,7 +419,8 @@ pub(crate) fn e_step_frame(
                     cache
                         .bound
                         .par_iter_mut()
-                        .zip(cache.epoch_of.par_iter_mut()),
+                        .zip(cache.epoch_of.par_iter_mut())
+                        .zip(cache.split.par_iter_mut()),
                 ),
         )
         .with_min_len(32)
@@ -424,7 +429,7 @@ pub(crate) fn e_step_frame(
             |near: &mut Vec<(Real, (u32, u32))>,
              (
                 (((pair, gamma), ((count, outlier), ll)), o),
-                ((slots, n_fetched), (bound, epoch_of)),
+                ((slots, n_fetched), ((bound, epoch_of), split)),
             )| {
                 // Reuse the cached list where a fresh query would return the same pairs.
                 // Every pair outside the cached list is at least `unseen` away now; when
@@ -434,6 +439,32 @@ pub(crate) fn e_step_frame(
                 } else {
                     *bound - deltas[*epoch_of as usize]
                 };
+                if unseen > 0.0 && (*n_fetched as usize) > fetch {
+                    // Fast path: the pairs moved less than half the gap between the
+                    // fetch-th and the next one, so the first `fetch` slots are still the
+                    // nearest: no selection needed.
+                    let delta = deltas[*epoch_of as usize];
+                    let (d_f, d_next) = *split;
+                    if d_f + delta < d_next - delta
+                        && d_f + delta <= unseen
+                        && d_f + delta <= radius
+                    {
+                        near.clear();
+                        near.extend(slots[..fetch].iter().map(|&(v, j)| {
+                            let idx = candidate_index[v as usize * k + j as usize];
+                            let p = if idx == NO_EPOCH {
+                                rot[j as usize] * prob.x[v as usize]
+                                    + frame.transforms[j as usize].translation
+                            } else {
+                                moved[idx as usize]
+                            };
+                            (score((v, j), (o - p).norm_squared()), (v, j))
+                        }));
+                        (*count, *outlier, *ll) =
+                            finish_observation(near, stride, outlier_score, pair, gamma);
+                        return false;
+                    }
+                }
                 if unseen > 0.0 {
                     let fetched = &slots[..*n_fetched as usize];
                     near.clear();
@@ -479,6 +510,22 @@ pub(crate) fn e_step_frame(
                     .into_iter()
                     .map(|nn| (nn.distance, nn.item))
                     .collect();
+                // The nearest `fetch` first, so that a later reuse can take them as they are.
+                if found.len() > fetch {
+                    found.select_nth_unstable_by(fetch - 1, |a, b| {
+                        a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+                    });
+                    let d_f = found[..fetch].iter().map(|f| f.0).fold(0.0f32, f32::max);
+                    let d_next = found[fetch..]
+                        .iter()
+                        .map(|f| f.0)
+                        .fold(f32::INFINITY, f32::min);
+                    // NOTE: a hair of slack for the f32 distances of the tree.
+                    *split = (
+                        (d_f as Real).sqrt() * (1.0 + 1e-5),
+                        (d_next as Real).sqrt() * (1.0 - 1e-5),
+                    );
+                }
                 for (slot, (_, item)) in slots.iter_mut().zip(&found) {
                     *slot = spatial.candidates[*item as usize];
                 }
@@ -492,12 +539,7 @@ pub(crate) fn e_step_frame(
                     radius
                 } * (1.0 - 1e-5);
                 *epoch_of = epoch;
-                if found.len() > fetch {
-                    found.select_nth_unstable_by(fetch - 1, |a, b| {
-                        a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
-                    });
-                    found.truncate(fetch);
-                }
+                found.truncate(fetch);
                 near.clear();
                 near.extend(found.iter().map(|(_, item)| {
                     let c = spatial.candidates[*item as usize];
