@@ -67,8 +67,7 @@ pub struct SolverParams {
     /// little weight and crowd useful neighbours out of short lists. Default 1e-3 (the
     /// notes'); indexing every pair (0) lost the dancer at frame 20 and cost 2.5× per
     /// iteration. Without motion evidence 1e-2 tracked the dancer better; with it, 1e-3
-    /// gives the lower errors (dancer 1.5 % against 3.4 % soft, cylinder K=6 0.57 % against
-    /// 0.76 %).
+    /// gave the lower errors (cylinder K=6: 0.57 % against 0.76 % soft).
     pub beta_threshold: Real,
     /// A part whose share of the observation mass in a frame falls below this fraction of
     /// its share of β follows the rigid motion observed on its own β region instead of its
@@ -79,8 +78,8 @@ pub struct SolverParams {
     /// Deterministic annealing of σ on frame entry: during the EM of a frame that just
     /// entered, σ may not fall below `σ0 · sigma_annealing^(i+1)` at iteration i, so the
     /// transforms settle at a coarse scale before correspondences sharpen. Default 0.7:
-    /// with it the cylinder with K=6 is tracked (soft error 0.57 %, every part ≥ 99.7 %
-    /// inside one segment; without it, a failure at frame 16); it costs about twice the
+    /// with it the cylinder with K=6 is tracked (soft error below 0.6 %, every part inside
+    /// one segment; without it, a failure at frame 16); it costs about twice the
     /// iterations per frame. 0 disables it.
     pub sigma_annealing: Real,
     /// A frame entering the window starts from a constant-velocity prediction of the two
