@@ -400,6 +400,11 @@ pub(crate) fn e_step_frame(
     let epoch = cache.epochs.len() as u32;
     let deltas = &deltas;
     let candidate_index = &spatial.candidate_index;
+    // The moved position of a cached pair: from `moved` while it is a candidate.
+    let moved_of = |v: u32, j: u32| match candidate_index[v as usize * k + j as usize] {
+        NO_EPOCH => rot[j as usize] * prob.x[v as usize] + frame.transforms[j as usize].translation,
+        idx => moved[idx as usize],
+    };
     let queried: Vec<bool> = pair
         .par_chunks_mut(stride)
         .zip(gamma.par_chunks_mut(stride))
@@ -451,14 +456,7 @@ pub(crate) fn e_step_frame(
                     {
                         near.clear();
                         near.extend(slots[..fetch].iter().map(|&(v, j)| {
-                            let idx = candidate_index[v as usize * k + j as usize];
-                            let p = if idx == NO_EPOCH {
-                                rot[j as usize] * prob.x[v as usize]
-                                    + frame.transforms[j as usize].translation
-                            } else {
-                                moved[idx as usize]
-                            };
-                            (score((v, j), (o - p).norm_squared()), (v, j))
+                            (score((v, j), (o - moved_of(v, j)).norm_squared()), (v, j))
                         }));
                         (*count, *outlier, *ll) =
                             finish_observation(near, stride, outlier_score, pair, gamma);
@@ -469,14 +467,7 @@ pub(crate) fn e_step_frame(
                     let fetched = &slots[..*n_fetched as usize];
                     near.clear();
                     near.extend(fetched.iter().filter_map(|&(v, j)| {
-                        let idx = candidate_index[v as usize * k + j as usize];
-                        let p = if idx == NO_EPOCH {
-                            rot[j as usize] * prob.x[v as usize]
-                                + frame.transforms[j as usize].translation
-                        } else {
-                            moved[idx as usize]
-                        };
-                        let d2 = (o - p).norm_squared();
+                        let d2 = (o - moved_of(v, j)).norm_squared();
                         (d2 <= radius * radius).then_some((d2, (v, j)))
                     }));
                     // A fresh query returns the `fetch` nearest within the radius: the same
