@@ -14,15 +14,17 @@ fn run(sequence: &SynthSequence, params: &SolverParams) -> Evaluation {
     eval
 }
 
-/// Every frame within the hard and soft error bounds.
-fn assert_every_frame(eval: &Evaluation, max_hard: f64, max_soft: f64) {
+/// Every frame within the soft error bound, and the hard one when given.
+fn assert_every_frame(eval: &Evaluation, max_hard: Option<f64>, max_soft: f64) {
     for f in &eval.frames {
-        assert!(
-            f.hard <= max_hard,
-            "frame {}: hard error {:.4}%",
-            f.index,
-            100.0 * f.hard
-        );
+        if let Some(max_hard) = max_hard {
+            assert!(
+                f.hard <= max_hard,
+                "frame {}: hard error {:.4}%",
+                f.index,
+                100.0 * f.hard
+            );
+        }
         assert!(
             f.soft <= max_soft,
             "frame {}: soft error {:.4}%",
@@ -49,7 +51,7 @@ fn cylinder_noise_free_k3_is_segmented_and_tracked() {
     });
     let eval = run(&seq, &cylinder_params(3));
     assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
-    assert_every_frame(&eval, 0.001, 0.015);
+    assert_every_frame(&eval, Some(0.001), 0.015);
     assert!(
         eval.purity.iter().all(|(_, p)| *p >= 0.95),
         "{:?}",
@@ -68,7 +70,7 @@ fn cylinder_with_noise_outliers_and_missing_data() {
     });
     let eval = run(&seq, &cylinder_params(3));
     assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
-    assert_every_frame(&eval, 0.006, 0.015);
+    assert_every_frame(&eval, Some(0.006), 0.015);
     assert!(eval.outliers.precision >= 0.95, "{:?}", eval.outliers);
     assert!(eval.outliers.recall >= 0.85, "{:?}", eval.outliers);
 }
@@ -80,14 +82,7 @@ fn cylinder_with_k6_over_estimate_keeps_parts_inside_segments() {
         ..SynthOptions::default()
     });
     let eval = run(&seq, &cylinder_params(6));
-    for f in &eval.frames {
-        assert!(
-            f.soft <= 0.015,
-            "frame {}: soft error {:.4}%",
-            f.index,
-            100.0 * f.soft
-        );
-    }
+    assert_every_frame(&eval, None, 0.015);
     assert!(
         eval.purity.iter().all(|(_, p)| *p >= 0.95),
         "{:?}",

@@ -24,6 +24,9 @@ use crate::geometry::{Mat3, Real, RigidTransform, Vec3};
 /// Search radius of the k-d tree queries, in σ.
 const SEARCH_RADIUS: Real = 8.0;
 
+/// [`Spatial::candidate_index`] of a pair that is not a candidate.
+pub(crate) const NOT_A_CANDIDATE: u32 = u32::MAX;
+
 /// Spatial terms shared by every frame of one iteration.
 #[derive(Debug, Clone)]
 pub(crate) struct Spatial {
@@ -41,7 +44,8 @@ pub(crate) struct Spatial {
     /// The pairs the γ-tables choose from: `indexed` for the k-d tree search, every
     /// active pair for the dense search.
     pub candidates: Vec<(u32, u32)>,
-    /// Position of pair `(v, k)` in `candidates` at `v * K + k` (`u32::MAX`: absent).
+    /// Position of pair `(v, k)` in `candidates` at `v * K + k` ([`NOT_A_CANDIDATE`]
+    /// when absent).
     pub candidate_index: Vec<u32>,
 }
 
@@ -96,7 +100,7 @@ impl Spatial {
                 .filter(|(_, j)| !model.retired[*j as usize])
                 .collect(),
         };
-        let mut candidate_index = vec![u32::MAX; v_count * k];
+        let mut candidate_index = vec![NOT_A_CANDIDATE; v_count * k];
         for (i, (v, j)) in candidates.iter().enumerate() {
             candidate_index[*v as usize * k + *j as usize] = i as u32;
         }
@@ -244,37 +248,95 @@ fn max_displacement(
         .sqrt()
 }
 
-/// Keeps the best `stride` of `scored` and writes the observation's γ-table.
-#[inline]
-fn finish_observation(
-    scored: &mut Vec<(Real, (u32, u32))>,
+/// One observation's slice of a [`Gamma`] under construction.
+struct ObsOut<'a> {
+    pair: &'a mut [(u32, u32)],
+    gamma: &'a mut [Real],
+    count: &'a mut u32,
+    outlier: &'a mut Real,
+    ll: &'a mut Real,
+}
+
+impl ObsOut<'_> {
+    /// Keeps the best `pair.len()` of `scored` and writes the observation's γ-table.
+    #[inline]
+    fn finish(self, scored: &mut Vec<(Real, (u32, u32))>, outlier_score: Real) {
+        let stride = self.pair.len();
+        scored.retain(|s| s.0 > Real::NEG_INFINITY);
+        if scored.len() > stride {
+            // Best `stride` by score; ties broken by pair so that the choice is a total
+            // order (deterministic whatever the thread count).
+            scored
+                .select_nth_unstable_by(stride - 1, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            scored.truncate(stride);
+        }
+        // log-sum-exp with the exponentials kept: γ = e^(s − max) / Σ e^(s − max).
+        let max = scored.iter().map(|s| s.0).fold(outlier_score, Real::max);
+        let e_out = (outlier_score - max).exp();
+        let mut sum = e_out;
+        for (slot, (s, p)) in scored.iter().enumerate() {
+            let e = (s - max).exp();
+            self.pair[slot] = *p;
+            self.gamma[slot] = e;
+            sum += e;
+        }
+        let inv = 1.0 / sum;
+        for g in &mut self.gamma[..scored.len()] {
+            *g *= inv;
+        }
+        *self.count = scored.len() as u32;
+        *self.outlier = e_out * inv;
+        *self.ll = max + sum.ln();
+    }
+}
+
+/// A frame's empty γ-table and a parallel iterator over its observations' slices.
+struct GammaBuilder {
     stride: usize,
-    outlier_score: Real,
-    pair: &mut [(u32, u32)],
-    gamma: &mut [Real],
-) -> (u32, Real, Real) {
-    scored.retain(|s| s.0 > Real::NEG_INFINITY);
-    if scored.len() > stride {
-        // Best `stride` by score; ties broken by pair so that the choice is a total
-        // order (deterministic whatever the thread count).
-        scored.select_nth_unstable_by(stride - 1, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        scored.truncate(stride);
+    count: Vec<u32>,
+    pair: Vec<(u32, u32)>,
+    gamma: Vec<Real>,
+    outlier: Vec<Real>,
+    ll: Vec<Real>,
+}
+
+impl GammaBuilder {
+    fn new(n_obs: usize, stride: usize) -> Self {
+        Self {
+            stride,
+            count: vec![0; n_obs],
+            pair: vec![(0, 0); n_obs * stride],
+            gamma: vec![0.0; n_obs * stride],
+            outlier: vec![0.0; n_obs],
+            ll: vec![0.0; n_obs],
+        }
     }
-    // log-sum-exp with the exponentials kept: γ = e^(s − max) / Σ e^(s − max).
-    let max = scored.iter().map(|s| s.0).fold(outlier_score, Real::max);
-    let e_out = (outlier_score - max).exp();
-    let mut sum = e_out;
-    for (slot, (s, p)) in scored.iter().enumerate() {
-        let e = (s - max).exp();
-        pair[slot] = *p;
-        gamma[slot] = e;
-        sum += e;
+
+    fn slots(&mut self) -> impl IndexedParallelIterator<Item = ObsOut<'_>> {
+        self.pair
+            .par_chunks_mut(self.stride)
+            .zip(self.gamma.par_chunks_mut(self.stride))
+            .zip(self.count.par_iter_mut())
+            .zip(self.outlier.par_iter_mut().zip(self.ll.par_iter_mut()))
+            .map(|(((pair, gamma), count), (outlier, ll))| ObsOut {
+                pair,
+                gamma,
+                count,
+                outlier,
+                ll,
+            })
     }
-    let inv = 1.0 / sum;
-    for g in &mut gamma[..scored.len()] {
-        *g *= inv;
+
+    fn build(self) -> Gamma {
+        Gamma {
+            stride: self.stride,
+            count: self.count,
+            pair: self.pair,
+            gamma: self.gamma,
+            outlier: self.outlier,
+            log_likelihood: self.ll.iter().sum(),
+        }
     }
-    (scored.len() as u32, e_out * inv, max + sum.ln())
 }
 
 /// Fills the γ-tables of one frame of the window. With a `cache`, search results of
@@ -314,45 +376,25 @@ pub(crate) fn e_step_frame(
         spatial.a[v as usize * k + j] + norm[j] - d2 * half_precision[j]
     };
 
-    let mut count = vec![0u32; n_obs];
-    let mut pair = vec![(0u32, 0u32); n_obs * stride];
-    let mut gamma = vec![0.0; n_obs * stride];
-    let mut outlier = vec![0.0; n_obs];
-    let mut ll = vec![0.0; n_obs];
-
+    let mut out = GammaBuilder::new(n_obs, stride);
     if dense {
-        pair.par_chunks_mut(stride)
-            .zip(gamma.par_chunks_mut(stride))
-            .zip(
-                count
-                    .par_iter_mut()
-                    .zip(outlier.par_iter_mut())
-                    .zip(ll.par_iter_mut()),
-            )
+        out.slots()
             .zip(points.par_iter())
             .with_min_len(8)
-            .for_each(|(((pair, gamma), ((count, outlier), ll)), o)| {
+            .for_each(|(slot, o)| {
                 let mut scored = moved
                     .iter()
                     .zip(&spatial.candidates)
                     .map(|(p, c)| (score(*c, (o - p).norm_squared()), *c))
                     .collect();
-                (*count, *outlier, *ll) =
-                    finish_observation(&mut scored, stride, outlier_score, pair, gamma);
+                slot.finish(&mut scored, outlier_score);
             });
-        return Gamma {
-            stride,
-            count,
-            pair,
-            gamma,
-            outlier,
-            log_likelihood: ll.iter().sum(),
-        };
+        return out.build();
     }
 
     let mut local = SearchCache::default();
     let cache = cache.unwrap_or(&mut local);
-    // The cache fetches CACHE_SLACK_PERCENT % of the pairs than a query needs, so that small
+    // The cache keeps CACHE_SLACK_PERCENT % of the pairs a query needs, so that small
     // motions leave the nearest `fetch` inside what it saw.
     let wide = (fetch * CACHE_SLACK_PERCENT).div_ceil(100).min(n_cand);
     if cache.fetch != wide || cache.epoch_of.len() != n_obs || cache.epochs.len() >= MAX_EPOCHS {
@@ -383,7 +425,6 @@ pub(crate) fn e_step_frame(
     // there changes no γ that matters and lets the tree prune.
     let radius = SEARCH_RADIUS * sigma2_max.sqrt();
 
-    // Where each pair's moved position sits in `moved` (NO_EPOCH: not a candidate now).
     // NOTE: the tree holds f32 copies: it only has to find the candidates, and f32 halves
     // the memory traffic of its leaf scans. Kept pairs are rescored in f64. It is built
     // by the first observation that needs it, if any does.
@@ -402,18 +443,13 @@ pub(crate) fn e_step_frame(
     let candidate_index = &spatial.candidate_index;
     // The moved position of a cached pair: from `moved` while it is a candidate.
     let moved_of = |v: u32, j: u32| match candidate_index[v as usize * k + j as usize] {
-        NO_EPOCH => rot[j as usize] * prob.x[v as usize] + frame.transforms[j as usize].translation,
+        NOT_A_CANDIDATE => {
+            rot[j as usize] * prob.x[v as usize] + frame.transforms[j as usize].translation
+        }
         idx => moved[idx as usize],
     };
-    let queried: Vec<bool> = pair
-        .par_chunks_mut(stride)
-        .zip(gamma.par_chunks_mut(stride))
-        .zip(
-            count
-                .par_iter_mut()
-                .zip(outlier.par_iter_mut())
-                .zip(ll.par_iter_mut()),
-        )
+    let queried: Vec<bool> = out
+        .slots()
         .zip(points.par_iter())
         .zip(
             cache
@@ -432,10 +468,7 @@ pub(crate) fn e_step_frame(
         .map_init(
             || Vec::with_capacity(wide),
             |near: &mut Vec<(Real, (u32, u32))>,
-             (
-                (((pair, gamma), ((count, outlier), ll)), o),
-                ((slots, n_fetched), ((bound, epoch_of), split)),
-            )| {
+             ((slot, o), ((slots, n_fetched), ((bound, epoch_of), split)))| {
                 // Reuse the cached list where a fresh query would return the same pairs.
                 // Every pair outside the cached list is at least `unseen` away now; when
                 // the pairs moved more than that, the list cannot be reused.
@@ -458,8 +491,7 @@ pub(crate) fn e_step_frame(
                         near.extend(slots[..fetch].iter().map(|&(v, j)| {
                             (score((v, j), (o - moved_of(v, j)).norm_squared()), (v, j))
                         }));
-                        (*count, *outlier, *ll) =
-                            finish_observation(near, stride, outlier_score, pair, gamma);
+                        slot.finish(near, outlier_score);
                         return false;
                     }
                 }
@@ -485,8 +517,7 @@ pub(crate) fn e_step_frame(
                         for e in near.iter_mut() {
                             e.0 = score(e.1, e.0);
                         }
-                        (*count, *outlier, *ll) =
-                            finish_observation(near, stride, outlier_score, pair, gamma);
+                        slot.finish(near, outlier_score);
                         return false;
                     }
                 }
@@ -536,8 +567,7 @@ pub(crate) fn e_step_frame(
                     let c = spatial.candidates[*item as usize];
                     (score(c, (o - moved[*item as usize]).norm_squared()), c)
                 }));
-                (*count, *outlier, *ll) =
-                    finish_observation(near, stride, outlier_score, pair, gamma);
+                slot.finish(near, outlier_score);
                 true
             },
         )
@@ -551,12 +581,5 @@ pub(crate) fn e_step_frame(
         cache.epochs.push(frame.transforms.clone());
     }
 
-    Gamma {
-        stride,
-        count,
-        pair,
-        gamma,
-        outlier,
-        log_likelihood: ll.iter().sum(),
-    }
+    out.build()
 }
