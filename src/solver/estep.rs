@@ -162,6 +162,39 @@ impl Gamma {
     }
 }
 
+impl Gamma {
+    /// γ of observation `o` summed over the parts that propose the same vertex — the
+    /// probability that the observation is that vertex — into `out`, vertices in the
+    /// order they first appear.
+    pub fn vertex_posteriors(&self, o: usize, out: &mut Vec<(usize, Real)>) {
+        out.clear();
+        for ((v, _), g) in self.entries(o) {
+            match out.iter_mut().find(|(w, _)| *w == v) {
+                Some(e) => e.1 += g,
+                None => out.push((v, g)),
+            }
+        }
+    }
+
+    /// The expected model position of observation `o`,
+    /// `Σ γ(k, v)(R_k X_v + t_k) / Σ γ(k, v)`, or `None` without candidate mass.
+    pub fn expected_position(
+        &self,
+        o: usize,
+        x: &[Vec3],
+        rot: &[Mat3],
+        transforms: &[RigidTransform],
+    ) -> Option<Vec3> {
+        let mut expected = Vec3::zeros();
+        let mut mass = 0.0;
+        for ((v, j), g) in self.entries(o) {
+            expected += g * (rot[j] * x[v] + transforms[j].translation);
+            mass += g;
+        }
+        (mass > 0.0).then(|| expected / mass)
+    }
+}
+
 /// Rotation matrices of a frame's transforms, cached for the inner loops.
 pub(crate) fn rotations(frame: &WindowFrame) -> Vec<Mat3> {
     frame.transforms.iter().map(|t| t.matrix()).collect()

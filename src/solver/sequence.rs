@@ -302,31 +302,20 @@ fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> (Finalized, G
     let points = &prob.frames[frame.index].points;
     let mut vertex_of_observation = Vec::with_capacity(points.len());
     let (mut sq, mut w_sum) = (0.0, 0.0);
+    let mut on_vertex = Vec::new();
     for (o, obs) in points.iter().enumerate() {
-        let mut expected = Vec3::zeros();
-        let mut mass = 0.0;
-        let mut best: Option<(u32, Real)> = None;
-        let entries: Vec<((usize, usize), Real)> = gamma.entries(o).collect();
-        for ((v, j), g) in &entries {
-            let (v, j) = (*v as u32, *j as u32);
-            let moved =
-                rot[j as usize] * prob.x[v as usize] + frame.transforms[j as usize].translation;
-            expected += *g * moved;
-            mass += g;
-            // γ summed over the parts that propose the same vertex.
-            let on_vertex: Real = entries
-                .iter()
-                .filter(|((w, _), _)| *w as u32 == v)
-                .map(|(_, g)| g)
-                .sum();
-            if best.is_none_or(|(bv, bg)| on_vertex > bg || (on_vertex == bg && v < bv)) {
-                best = Some((v, on_vertex));
+        gamma.vertex_posteriors(o, &mut on_vertex);
+        let mut best: Option<(usize, Real)> = None;
+        for &(v, w) in &on_vertex {
+            if best.is_none_or(|(bv, bw)| w > bw || (w == bw && v < bv)) {
+                best = Some((v, w));
             }
         }
-        vertex_of_observation.push(best.map(|b| b.0));
-        if mass > 0.0 {
+        vertex_of_observation.push(best.map(|b| b.0 as u32));
+        let expected = gamma.expected_position(o, prob.x, &rot, &frame.transforms);
+        if let Some(expected) = expected {
             let w = 1.0 - gamma.outlier[o];
-            sq += w * (obs - expected / mass).norm_squared();
+            sq += w * (obs - expected).norm_squared();
             w_sum += w;
         }
     }
@@ -378,15 +367,8 @@ fn accumulate_evidence(prob: &Problem, model: &mut Model, frame: &WindowFrame, g
     let mut touched = vec![false; prob.x.len()];
     let mut on_vertex: Vec<(usize, Real)> = Vec::new();
     for (o, obs) in points.iter().enumerate() {
-        // γ summed over the parts that propose the same vertex: the probability that
-        // this observation is that vertex (vertices compete, parts do not).
-        on_vertex.clear();
-        for ((v, _), g) in gamma.entries(o) {
-            match on_vertex.iter_mut().find(|(w, _)| *w == v) {
-                Some(e) => e.1 += g,
-                None => on_vertex.push((v, g)),
-            }
-        }
+        // Vertices compete for an observation, parts do not.
+        gamma.vertex_posteriors(o, &mut on_vertex);
         for &(v, w) in &on_vertex {
             touched[v] = true;
             let x = &prob.x[v];
@@ -497,20 +479,19 @@ fn worst_fit_vertex(
     let points = &prob.frames[frame.index].points;
     let mut worst: Option<(usize, Real)> = None;
     for (o, obs) in points.iter().enumerate() {
-        let mut expected = Vec3::zeros();
-        let mut mass = 0.0;
+        let Some(expected) = gamma.expected_position(o, prob.x, &rot, &frame.transforms) else {
+            continue;
+        };
         let mut best = (0usize, Real::NEG_INFINITY);
-        for ((v, j), g) in gamma.entries(o) {
-            expected += g * (rot[j] * prob.x[v] + frame.transforms[j].translation);
-            mass += g;
+        for ((v, _), g) in gamma.entries(o) {
             if g > best.1 {
                 best = (v, g);
             }
         }
-        if mass <= 0.0 || taken.contains(&best.0) {
+        if taken.contains(&best.0) {
             continue;
         }
-        let score = (1.0 - gamma.outlier[o]) * (obs - expected / mass).norm_squared();
+        let score = (1.0 - gamma.outlier[o]) * (obs - expected).norm_squared();
         if worst.is_none_or(|(_, s)| score > s) {
             worst = Some((best.0, score));
         }
