@@ -12,9 +12,12 @@
 //! - [`metrics`] — how results are judged against ground truth (adjusted Rand index,
 //!   vertex and surface error, outlier precision and recall).
 //! - [`evaluation`] — scores a solver run against a synthetic sequence's ground truth.
+//! - [`io`] — bytes ↔ types: glTF meshes in, frames in (JSON, PLY, raw), the skinned GLB
+//!   and the result documents out. No file system, no network.
 
 pub mod evaluation;
 pub mod geometry;
+pub mod io;
 pub mod metrics;
 pub mod solver;
 pub mod synth;

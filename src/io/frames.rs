@@ -1,0 +1,1 @@
+//! Observation frames: JSON sequences and frames, PLY, raw little-endian f32.

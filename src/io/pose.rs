@@ -1,0 +1,1 @@
+//! Posing a skinned, animated glTF with its own skin and animation.

@@ -1,0 +1,1 @@
+//! The skinned, animated GLB of a solver result, and a plain mesh GLB.
