@@ -11,6 +11,7 @@
 //! - [`skinned`] — the skinned, animated GLB of a solver result, and a plain mesh GLB.
 //! - [`result`] — the result and per-frame documents (`result.json`, `/v1/jobs/{id}/result`).
 
+mod accessor;
 pub mod frames;
 pub mod mesh;
 pub mod pose;

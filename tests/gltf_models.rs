@@ -1,0 +1,111 @@
+//! The real skinned, animated models in `../shared/data/gltf-skinned/` (see its README for
+//! their sources and licenses): they load with the expected counts, and posing them with
+//! their own skin and animation keeps rigid vertices rigid.
+
+use std::path::PathBuf;
+
+use rigidity::io::Limits;
+use rigidity::io::mesh::read_mesh;
+use rigidity::io::pose::SkinnedModel;
+
+fn model_bytes(name: &str) -> Vec<u8> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/gltf-skinned")
+        .join(name);
+    std::fs::read(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()))
+}
+
+/// (file, vertices, triangles) as listed in the data README.
+const COUNTS: &[(&str, usize, usize)] = &[
+    ("SimpleSkin.gltf", 10, 8),
+    ("RiggedSimple.glb", 96, 188),
+    ("RiggedFigure.glb", 370, 256),
+    ("CesiumMan.glb", 3273, 4672),
+    ("Fox.glb", 1728, 576),
+    ("RobotExpressive.glb", 7214, 3237),
+];
+
+#[test]
+fn every_model_loads_with_the_listed_counts() {
+    for &(name, vertices, triangles) in COUNTS {
+        let bytes = model_bytes(name);
+        let mesh = read_mesh(&bytes, &Limits::default()).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(mesh.vertices.len(), vertices, "{name} vertices");
+        assert_eq!(mesh.triangles.len(), triangles, "{name} triangles");
+        let model = SkinnedModel::from_bytes(&bytes, &Limits::default()).unwrap();
+        assert_eq!(model.bind_pose(), mesh, "{name}: the model's bind pose is read_mesh's mesh");
+    }
+}
+
+/// Vertices bound to one joint (weight ≥ 0.999) keep their distances to each other over
+/// every frame of every clip, sampled at 30 fps: the posing is rigid where the skin is.
+#[test]
+fn posing_keeps_single_joint_vertices_rigid() {
+    for &(name, _, _) in COUNTS {
+        let model = SkinnedModel::from_bytes(&model_bytes(name), &Limits::default()).unwrap();
+        let diagonal = model.bind_pose().bbox().diagonal();
+        let dominant = model.dominant_nodes();
+        // A few rigid vertices per joint node.
+        let mut groups: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
+        for (v, d) in dominant.iter().enumerate() {
+            if let Some((node, w)) = d {
+                if *w >= 0.999 && groups.get(node).is_none_or(|g| g.len() < 4) {
+                    groups.entry(*node).or_default().push(v);
+                }
+            }
+        }
+        assert!(!groups.is_empty(), "{name} has rigid vertices");
+        for (c, clip) in model.clips().iter().enumerate() {
+            let reference = model.pose(c, clip.start);
+            let frames = ((clip.end - clip.start) * 30.0).floor() as usize;
+            let mut worst: f64 = 0.0;
+            for f in 0..=frames {
+                let posed = model.pose(c, clip.start + f as f64 / 30.0);
+                for group in groups.values() {
+                    for (i, &a) in group.iter().enumerate() {
+                        for &b in &group[i + 1..] {
+                            let d0 = (reference[a] - reference[b]).norm();
+                            let d = (posed[a] - posed[b]).norm();
+                            worst = worst.max((d - d0).abs() / diagonal);
+                        }
+                    }
+                }
+            }
+            assert!(worst < 1e-4, "{name} clip {c}: rigid distances change by {worst:.2e} of the diagonal");
+        }
+    }
+}
+
+/// Figures the data README measured with three.js (an independent LBS implementation),
+/// per model and clip: the first sampled pose's largest distance from the bind pose, and
+/// the largest vertex displacement over the clip at 30 fps, both in % of the diagonal.
+const THREE_JS: &[(&str, &str, f64, f64)] = &[
+    ("SimpleSkin.gltf", "#0", 0.0, 71.0),
+    ("RiggedSimple.glb", "#0", 0.0, 28.0),
+    ("RiggedFigure.glb", "#0", 22.0, 22.0),
+    ("CesiumMan.glb", "#0", 33.0, 47.0),
+    ("Fox.glb", "Run", 22.6, 51.0),
+    ("Fox.glb", "Survey", 18.8, 31.0),
+];
+
+#[test]
+fn posing_reproduces_the_data_readme_figures() {
+    for &(name, clip_name, start_vs_bind, max_disp) in THREE_JS {
+        let model = SkinnedModel::from_bytes(&model_bytes(name), &Limits::default()).unwrap();
+        let bind = model.bind_pose();
+        let diagonal = bind.bbox().diagonal();
+        let c = model.clip_index(clip_name).expect("clip exists");
+        let clip = &model.clips()[c];
+        let first = model.pose(c, clip.start);
+        let percent = |a: &[rigidity::geometry::Vec3], b: &[rigidity::geometry::Vec3]| {
+            a.iter().zip(b).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max) / diagonal * 100.0
+        };
+        let from_bind = percent(&first, &bind.vertices);
+        let frames = ((clip.end - clip.start) * 30.0).floor() as usize;
+        let disp = (0..=frames)
+            .map(|f| percent(&model.pose(c, clip.start + f as f64 / 30.0), &first))
+            .fold(0.0, f64::max);
+        assert!((from_bind - start_vs_bind).abs() < 0.6, "{name} {clip_name}: first pose {from_bind:.1} % from bind, README {start_vs_bind} %");
+        assert!((disp - max_disp).abs() < 0.6, "{name} {clip_name}: max displacement {disp:.1} %, README {max_disp} %");
+    }
+}
