@@ -33,7 +33,11 @@ fn every_model_loads_with_the_listed_counts() {
         assert_eq!(mesh.vertices.len(), vertices, "{name} vertices");
         assert_eq!(mesh.triangles.len(), triangles, "{name} triangles");
         let model = SkinnedModel::from_bytes(&bytes, &Limits::default()).unwrap();
-        assert_eq!(model.bind_pose(), mesh, "{name}: the model's bind pose is read_mesh's mesh");
+        assert_eq!(
+            model.bind_pose(),
+            mesh,
+            "{name}: the model's bind pose is read_mesh's mesh"
+        );
     }
 }
 
@@ -71,7 +75,10 @@ fn posing_keeps_single_joint_vertices_rigid() {
                     }
                 }
             }
-            assert!(worst < 1e-4, "{name} clip {c}: rigid distances change by {worst:.2e} of the diagonal");
+            assert!(
+                worst < 1e-4,
+                "{name} clip {c}: rigid distances change by {worst:.2e} of the diagonal"
+            );
         }
     }
 }
@@ -98,14 +105,66 @@ fn posing_reproduces_the_data_readme_figures() {
         let clip = &model.clips()[c];
         let first = model.pose(c, clip.start);
         let percent = |a: &[rigidity::geometry::Vec3], b: &[rigidity::geometry::Vec3]| {
-            a.iter().zip(b).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max) / diagonal * 100.0
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| (p - q).norm())
+                .fold(0.0, f64::max)
+                / diagonal
+                * 100.0
         };
         let from_bind = percent(&first, &bind.vertices);
         let frames = ((clip.end - clip.start) * 30.0).floor() as usize;
         let disp = (0..=frames)
             .map(|f| percent(&model.pose(c, clip.start + f as f64 / 30.0), &first))
             .fold(0.0, f64::max);
-        assert!((from_bind - start_vs_bind).abs() < 0.6, "{name} {clip_name}: first pose {from_bind:.1} % from bind, README {start_vs_bind} %");
-        assert!((disp - max_disp).abs() < 0.6, "{name} {clip_name}: max displacement {disp:.1} %, README {max_disp} %");
+        assert!(
+            (from_bind - start_vs_bind).abs() < 0.6,
+            "{name} {clip_name}: first pose {from_bind:.1} % from bind, README {start_vs_bind} %"
+        );
+        assert!(
+            (disp - max_disp).abs() < 0.6,
+            "{name} {clip_name}: max displacement {disp:.1} %, README {max_disp} %"
+        );
     }
+}
+
+/// `synth gltf` on CesiumMan's walk (59 frames at 30 fps, 19 joints, blended weights,
+/// 1000 observed vertices per frame) feeds the solver, and the tracked mesh stays close to
+/// the skinned truth on every frame. Measured (seed 1, K = 19, W = 2): soft error mean
+/// 1.9 %, max 2.5 % of the diagonal; all vertices observed: mean 1.1 %, max 1.5 %.
+#[test]
+fn cesium_man_walk_is_tracked_against_its_posed_truth() {
+    use rigidity::evaluation::evaluate;
+    use rigidity::solver::{Silent, SolverParams, solve};
+    use rigidity::synth::{SynthOptions, from_gltf};
+
+    let model =
+        SkinnedModel::from_bytes(&model_bytes("CesiumMan.glb"), &Limits::default()).unwrap();
+    let opts = SynthOptions {
+        seed: 1,
+        points_per_frame: Some(1000),
+        ..Default::default()
+    };
+    let sequence = from_gltf(&model, 0, 30.0, &opts);
+    assert_eq!(sequence.frames.len(), 59);
+    assert_eq!(sequence.truth.part_count, 19);
+    let params = SolverParams {
+        clusters: 19,
+        window: 2,
+        seed: 1,
+        ..Default::default()
+    };
+    let output = solve(&sequence.mesh, &sequence.frames, &params, &mut Silent).unwrap();
+    let evaluation = evaluate(&sequence, &output);
+    let soft: Vec<f64> = evaluation.frames.iter().map(|f| f.soft).collect();
+    let mean = soft.iter().sum::<f64>() / soft.len() as f64;
+    let max = soft.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "CesiumMan walk: soft mean {:.2} %, max {:.2} %, ARI {:.3}",
+        mean * 100.0,
+        max * 100.0,
+        evaluation.ari
+    );
+    assert!(mean < 0.025, "soft error mean {:.2} %", mean * 100.0);
+    assert!(max < 0.035, "soft error max {:.2} %", max * 100.0);
 }

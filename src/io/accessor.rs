@@ -36,18 +36,25 @@ pub(crate) struct Loaded {
 /// `data:` URIs. External URIs are refused: an upload is one file.
 pub(crate) fn load(bytes: &[u8]) -> Result<Loaded, InputError> {
     if bytes.is_empty() {
-        return Err(InputError::whole("the body is empty; expected a .glb or a .gltf"));
+        return Err(InputError::whole(
+            "the body is empty; expected a .glb or a .gltf",
+        ));
     }
-    let Gltf { document, blob } = Gltf::from_slice(bytes)
-        .map_err(|e| InputError::whole(format!("not a valid glTF 2.0 file: {e}")))?;
-    for ext in document.extensions_required() {
-        if !GEOMETRY_NEUTRAL_EXTENSIONS.contains(&ext) {
+    let invalid = |e: gltf::Error| InputError::whole(format!("not a valid glTF 2.0 file: {e}"));
+    let Gltf { document, blob } = Gltf::from_slice_without_validation(bytes).map_err(invalid)?;
+    let root = document.into_json();
+    check_position_indices(&root)?;
+    for ext in &root.extensions_required {
+        if !GEOMETRY_NEUTRAL_EXTENSIONS.contains(&ext.as_str()) {
             return Err(InputError::at(
                 "extensionsRequired",
-                format!("the required extension {ext} is not supported (compressed or quantised geometry cannot be read; export without it)"),
+                format!(
+                    "the required extension {ext} is not supported (compressed or quantised geometry cannot be read; export without it)"
+                ),
             ));
         }
     }
+    let document = Document::from_json(root).map_err(invalid)?;
     let mut blob = blob;
     let mut buffers = Vec::with_capacity(document.buffers().len());
     for buffer in document.buffers() {
@@ -81,11 +88,36 @@ pub(crate) fn load(bytes: &[u8]) -> Result<Loaded, InputError> {
     Ok(Loaded { document, buffers })
 }
 
+/// gltf-json's validation indexes the accessor array with a primitive's POSITION index
+/// unchecked (and panics on a bad one): check it first.
+fn check_position_indices(root: &gltf::json::Root) -> Result<(), InputError> {
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let position = gltf::json::validation::Checked::Valid(gltf::Semantic::Positions);
+            if let Some(index) = primitive.attributes.get(&position) {
+                if index.value() >= root.accessors.len() {
+                    return Err(InputError::at(
+                        format!("mesh {m}, primitive {p}, attribute POSITION"),
+                        format!(
+                            "names accessor {}, but the file has {} accessors",
+                            index.value(),
+                            root.accessors.len()
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// `Some(decoded)` for a `data:` URI, `None` for anything else.
 fn decode_data_uri(uri: &str) -> Option<Result<Vec<u8>, InputError>> {
     let rest = uri.strip_prefix("data:")?;
     let Some((header, payload)) = rest.split_once(',') else {
-        return Some(Err(InputError::whole("a data: URI has no ',' before its payload")));
+        return Some(Err(InputError::whole(
+            "a data: URI has no ',' before its payload",
+        )));
     };
     if !header.ends_with(";base64") {
         return Some(Err(InputError::whole(
@@ -153,7 +185,11 @@ fn component(bytes: &[u8], at: usize, data_type: DataType, normalized: bool) -> 
         }
         DataType::I16 => {
             let v = i16::from_le_bytes([b(2)[0], b(2)[1]]) as f64;
-            if normalized { (v / 32767.0).max(-1.0) } else { v }
+            if normalized {
+                (v / 32767.0).max(-1.0)
+            } else {
+                v
+            }
         }
     }
 }
@@ -374,7 +410,11 @@ pub(crate) fn read_unsigned(
             format!(
                 "must hold unsigned integers, found {:?}{}",
                 accessor.data_type(),
-                if accessor.normalized() { " (normalized)" } else { "" }
+                if accessor.normalized() {
+                    " (normalized)"
+                } else {
+                    ""
+                }
             ),
         ));
     }

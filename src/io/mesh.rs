@@ -101,7 +101,9 @@ impl Geometry {
                 Some(n) => scene.bind_world(n),
             };
             if m.fixed_view::<3, 3>(0, 0).determinant() < 0.0 {
-                for t in &mut triangles[inst.first_triangle..inst.first_triangle + inst.triangle_count] {
+                for t in
+                    &mut triangles[inst.first_triangle..inst.first_triangle + inst.triangle_count]
+                {
                     t.swap(1, 2);
                 }
             }
@@ -132,7 +134,10 @@ fn mesh_label(mesh: &gltf::Mesh) -> String {
 
 /// The nodes of the default scene (depth first, cycle-safe), or `None` without a scene.
 fn scene_nodes(document: &Document) -> Result<Option<Vec<usize>>, InputError> {
-    let Some(scene) = document.default_scene().or_else(|| document.scenes().next()) else {
+    let Some(scene) = document
+        .default_scene()
+        .or_else(|| document.scenes().next())
+    else {
         return Ok(None);
     };
     let mut seen = vec![false; document.nodes().len()];
@@ -233,9 +238,9 @@ fn add_primitive(
     ) {
         return Ok(());
     }
-    let position = primitive.get(&Semantic::Positions).ok_or_else(|| {
-        InputError::at(&place, "has no POSITION attribute")
-    })?;
+    let position = primitive
+        .get(&Semantic::Positions)
+        .ok_or_else(|| InputError::at(&place, "has no POSITION attribute"))?;
     let location = format!("{place}, {}", accessor::describe(&position, "POSITION"));
     let room = limits.max_vertices.saturating_sub(geometry.local.len());
     if position.count() > room {
@@ -280,11 +285,9 @@ fn add_primitive(
         .extend(positions.iter().map(|p| Vec3::new(p[0], p[1], p[2])));
     let first_triangle = geometry.triangles.len();
     let triangle_count = triangles.len();
-    geometry.triangles.extend(
-        triangles
-            .into_iter()
-            .map(|t| t.map(|i| i + first as u32)),
-    );
+    geometry
+        .triangles
+        .extend(triangles.into_iter().map(|t| t.map(|i| i + first as u32)));
     geometry.instances.push(Instance {
         node,
         skin,
@@ -299,7 +302,11 @@ fn add_primitive(
 /// Triangles from an index list of the given mode. TRIANGLES are kept as given (the
 /// triangle count is part of what a user checks); the degenerate triangles of strips and
 /// fans (a repeated index, as strips use for restarts) are dropped.
-fn assemble_triangles(indices: &[u32], mode: Mode, place: &str) -> Result<Vec<[u32; 3]>, InputError> {
+fn assemble_triangles(
+    indices: &[u32],
+    mode: Mode,
+    place: &str,
+) -> Result<Vec<[u32; 3]>, InputError> {
     let tris: Vec<[u32; 3]> = match mode {
         Mode::Triangles => {
             if indices.len() % 3 != 0 {
@@ -311,7 +318,10 @@ fn assemble_triangles(indices: &[u32], mode: Mode, place: &str) -> Result<Vec<[u
                     ),
                 ));
             }
-            return Ok(indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect());
+            return Ok(indices
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect());
         }
         Mode::TriangleStrip => indices
             .windows(3)
@@ -348,8 +358,14 @@ fn read_influences(
         primitive.get(&Semantic::Joints(set)),
         primitive.get(&Semantic::Weights(set)),
     ) {
-        let jl = format!("{place}, {}", accessor::describe(&j, &format!("JOINTS_{set}")));
-        let wl = format!("{place}, {}", accessor::describe(&w, &format!("WEIGHTS_{set}")));
+        let jl = format!(
+            "{place}, {}",
+            accessor::describe(&j, &format!("JOINTS_{set}"))
+        );
+        let wl = format!(
+            "{place}, {}",
+            accessor::describe(&w, &format!("WEIGHTS_{set}"))
+        );
         accessor::expect(&j, &[gltf::accessor::Dimensions::Vec4], &jl)?;
         accessor::expect(&w, &[gltf::accessor::Dimensions::Vec4], &wl)?;
         if j.count() != n || w.count() != n {
@@ -399,4 +415,305 @@ fn read_influences(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use base64::Engine;
+    use serde_json::{Value, json};
+
+    use super::*;
+
+    /// A unit tetrahedron's positions and its four triangles.
+    const TETRA: [[f32; 3]; 4] = [[0., 0., 0.], [1., 0., 0.], [0., 1., 0.], [0., 0., 1.]];
+    const TETRA_TRIS: [u16; 12] = [0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3];
+
+    fn le_f32(values: impl IntoIterator<Item = f32>) -> Vec<u8> {
+        values.into_iter().flat_map(f32::to_le_bytes).collect()
+    }
+
+    /// A glTF (JSON) with one buffer holding `positions` then `indices` (u16), one mesh
+    /// with one primitive, one node at `translation`, one scene.
+    pub(crate) fn tetra_document() -> (Value, Vec<u8>) {
+        let mut bin = le_f32(TETRA.iter().flatten().copied());
+        let index_offset = bin.len();
+        bin.extend(TETRA_TRIS.iter().flat_map(|i| i.to_le_bytes()));
+        while bin.len() % 4 != 0 {
+            bin.push(0);
+        }
+        let doc = json!({
+            "asset": {"version": "2.0"},
+            "scene": 0,
+            "scenes": [{"nodes": [0]}],
+            "nodes": [{"mesh": 0, "translation": [10.0, 0.0, 0.0]}],
+            "meshes": [{"name": "Tetra", "primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+            "accessors": [
+                {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+                 "min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 1.0]},
+                {"bufferView": 1, "componentType": 5123, "count": 12, "type": "SCALAR"}
+            ],
+            "bufferViews": [
+                {"buffer": 0, "byteOffset": 0, "byteLength": index_offset},
+                {"buffer": 0, "byteOffset": index_offset, "byteLength": 24}
+            ],
+            "buffers": [{"byteLength": bin.len()}]
+        });
+        (doc, bin)
+    }
+
+    /// The document as a .gltf with its buffer as a data: URI.
+    pub(crate) fn embedded(mut doc: Value, bin: &[u8]) -> Vec<u8> {
+        let uri = format!(
+            "data:application/octet-stream;base64,{}",
+            base64::engine::general_purpose::STANDARD.encode(bin)
+        );
+        doc["buffers"][0]["uri"] = json!(uri);
+        serde_json::to_vec(&doc).unwrap()
+    }
+
+    /// The document as a .glb (JSON chunk + BIN chunk).
+    pub(crate) fn glb(doc: &Value, bin: &[u8]) -> Vec<u8> {
+        let mut json = serde_json::to_vec(doc).unwrap();
+        while json.len() % 4 != 0 {
+            json.push(b' ');
+        }
+        let mut bin = bin.to_vec();
+        while bin.len() % 4 != 0 {
+            bin.push(0);
+        }
+        let total = 12 + 8 + json.len() + 8 + bin.len();
+        let mut out = Vec::with_capacity(total);
+        out.extend(b"glTF");
+        out.extend(2u32.to_le_bytes());
+        out.extend((total as u32).to_le_bytes());
+        out.extend((json.len() as u32).to_le_bytes());
+        out.extend(b"JSON");
+        out.extend(json);
+        out.extend((bin.len() as u32).to_le_bytes());
+        out.extend(b"BIN\0");
+        out.extend(bin);
+        out
+    }
+
+    fn read(bytes: &[u8]) -> Result<Mesh, InputError> {
+        read_mesh(bytes, &Limits::default())
+    }
+
+    fn refused(bytes: &[u8], needles: &[&str]) {
+        let err = read(bytes).expect_err("must be refused").to_string();
+        for n in needles {
+            assert!(err.contains(n), "{err:?} should mention {n:?}");
+        }
+    }
+
+    #[test]
+    fn embedded_gltf_and_glb_read_the_same_placed_mesh() {
+        let (doc, bin) = tetra_document();
+        let a = read(&embedded(doc.clone(), &bin)).unwrap();
+        let b = read(&glb(&doc, &bin)).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.vertices.len(), 4);
+        assert_eq!(
+            a.triangles,
+            vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
+        );
+        assert_eq!(
+            a.vertices[1],
+            Vec3::new(11.0, 0.0, 0.0),
+            "node translation applied"
+        );
+    }
+
+    #[test]
+    fn vertex_order_is_meshes_then_instances_then_primitives() {
+        let (mut doc, bin) = tetra_document();
+        // Mesh 0 gets a second primitive (the same data); mesh 1 reuses it too. Nodes:
+        // node 0 → mesh 1, node 1 → mesh 0 at +10 x, node 2 → mesh 0 at +20 x.
+        let prim = doc["meshes"][0]["primitives"][0].clone();
+        doc["meshes"][0]["primitives"] = json!([prim.clone(), prim.clone()]);
+        doc["meshes"] = json!([doc["meshes"][0].clone(), {"primitives": [prim]}]);
+        doc["nodes"] = json!([
+            {"mesh": 1, "translation": [0.0, 5.0, 0.0]},
+            {"mesh": 0, "translation": [10.0, 0.0, 0.0]},
+            {"mesh": 0, "translation": [20.0, 0.0, 0.0]}
+        ]);
+        doc["scenes"] = json!([{"nodes": [2, 0, 1]}]);
+        let mesh = read(&embedded(doc, &bin)).unwrap();
+        assert_eq!(mesh.vertices.len(), 4 * 5);
+        let x_of_first = |block: usize| mesh.vertices[4 * block + 1].x;
+        // mesh 0 × node 1 × 2 primitives, mesh 0 × node 2 × 2, then mesh 1 × node 0.
+        assert_eq!(
+            (0..5).map(x_of_first).collect::<Vec<_>>(),
+            vec![11.0, 11.0, 21.0, 21.0, 1.0]
+        );
+        assert_eq!(mesh.vertices[17].y, 5.0);
+        assert_eq!(mesh.triangles[4], [4, 6, 5], "indices offset per primitive");
+    }
+
+    #[test]
+    fn a_mirroring_node_reverses_the_winding() {
+        let (mut doc, bin) = tetra_document();
+        doc["nodes"][0] = json!({"mesh": 0, "scale": [-1.0, 1.0, 1.0]});
+        let mesh = read(&embedded(doc, &bin)).unwrap();
+        assert_eq!(mesh.triangles[0], [0, 1, 2]);
+        assert_eq!(mesh.vertices[1], Vec3::new(-1.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn strips_fans_and_index_widths_become_triangles() {
+        // Strip 0 1 2 3 → (0 1 2) (2 1 3); fan 0 1 2 3 → (0 1 2) (0 2 3).
+        for (mode, want) in [
+            (5, vec![[0, 1, 2], [2, 1, 3]]),
+            (6, vec![[0, 1, 2], [0, 2, 3]]),
+        ] {
+            let (mut doc, bin) = tetra_document();
+            doc["meshes"][0]["primitives"][0]["mode"] = json!(mode);
+            doc["accessors"][1]["count"] = json!(4);
+            let mut bin = bin;
+            let at = 48;
+            bin[at..at + 8].copy_from_slice(&[0, 0, 1, 0, 2, 0, 3, 0]);
+            let mesh = read(&embedded(doc, &bin)).unwrap();
+            assert_eq!(mesh.triangles, want, "mode {mode}");
+        }
+        // u8 and u32 indices, and no indices at all.
+        for (component, width) in [(5121, 1), (5125, 4)] {
+            let (mut doc, mut bin) = tetra_document();
+            let idx: Vec<u8> = TETRA_TRIS
+                .iter()
+                .flat_map(|&i| (i as u32).to_le_bytes()[..width].to_vec())
+                .collect();
+            bin.truncate(48);
+            bin.extend(&idx);
+            while bin.len() % 4 != 0 {
+                bin.push(0);
+            }
+            doc["accessors"][1]["componentType"] = json!(component);
+            doc["bufferViews"][1]["byteLength"] = json!(idx.len());
+            doc["buffers"][0]["byteLength"] = json!(bin.len());
+            let mesh = read(&embedded(doc, &bin)).unwrap();
+            assert_eq!(mesh.triangles.len(), 4, "component {component}");
+            assert_eq!(mesh.triangles[3], [1, 2, 3]);
+        }
+        let (mut doc, bin) = tetra_document();
+        doc["meshes"][0]["primitives"][0]
+            .as_object_mut()
+            .unwrap()
+            .remove("indices");
+        doc["accessors"][0]["count"] = json!(3);
+        doc["accessors"][0]["max"] = json!([1.0, 1.0, 0.0]);
+        doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = json!(0);
+        let mut with_z = doc.clone();
+        // Three points of the xy-plane: flat but accepted.
+        let mesh = read(&embedded(doc, &bin)).unwrap();
+        assert_eq!(mesh.triangles, vec![[0, 1, 2]]);
+        // Every vertex on one line: refused.
+        with_z["accessors"][0]["byteOffset"] = json!(0);
+        let mut line = bin.clone();
+        line[..36].copy_from_slice(&le_f32([0., 0., 0., 1., 0., 0., 2., 0., 0.]));
+        let err = read(&embedded(with_z, &line)).unwrap_err().to_string();
+        assert!(err.contains("degenerate"), "{err}");
+    }
+
+    #[test]
+    fn refusals_name_the_mesh_primitive_and_accessor() {
+        let (doc, bin) = tetra_document();
+        let with = |f: &dyn Fn(&mut Value)| {
+            let mut d = doc.clone();
+            f(&mut d);
+            embedded(d, &bin)
+        };
+        refused(
+            &with(&|d| d["meshes"][0]["primitives"][0]["mode"] = json!(0)),
+            &["no triangle primitive"],
+        );
+        refused(
+            &with(&|d| {
+                d["meshes"][0]["primitives"][0]["attributes"] = json!({"NORMAL": 0});
+            }),
+            &[
+                "meshes[0].primitives[0].attributes[\"POSITION\"]",
+                "Missing",
+            ],
+        );
+        refused(
+            &with(&|d| d["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = json!(9)),
+            &[
+                "mesh 0, primitive 0, attribute POSITION",
+                "names accessor 9",
+            ],
+        );
+        refused(
+            &with(&|d| d["accessors"][0]["componentType"] = json!(5123)),
+            &["accessor 0 (POSITION)", "32-bit floats"],
+        );
+        refused(
+            &with(&|d| d["accessors"][0]["count"] = json!(1_000_000_000u64)),
+            &["accessor 0 (POSITION)", "limit"],
+        );
+        refused(
+            &with(&|d| d["accessors"][0]["count"] = json!(100)),
+            &["accessor 0 (POSITION)", "claims 100 elements"],
+        );
+        refused(
+            &with(&|d| d["accessors"][1]["count"] = json!(400_000_000u64)),
+            &["accessor 1 (indices)"],
+        );
+        refused(
+            &with(&|d| d["extensionsRequired"] = json!(["KHR_draco_mesh_compression"])),
+            &["KHR_draco_mesh_compression", "not supported"],
+        );
+        refused(
+            &with(&|d| {
+                d["extensionsUsed"] = json!(["EXT_meshopt_compression"]);
+                d["extensionsRequired"] = json!(["EXT_meshopt_compression"]);
+            }),
+            &["EXT_meshopt_compression"],
+        );
+        let mut external = doc.clone();
+        external["buffers"][0]["uri"] = json!("../../etc/passwd");
+        refused(
+            &serde_json::to_vec(&external).unwrap(),
+            &["buffer 0", "external URI"],
+        );
+        // Index out of range.
+        let mut bad = bin.clone();
+        bad[48..50].copy_from_slice(&7u16.to_le_bytes());
+        refused(
+            &embedded(doc.clone(), &bad),
+            &["accessor 1 (indices)", "index 0 is 7, out of range for 4"],
+        );
+        // A NaN coordinate.
+        let mut nan = bin.clone();
+        nan[16..20].copy_from_slice(&f32::NAN.to_le_bytes());
+        refused(
+            &embedded(doc.clone(), &nan),
+            &["accessor 0 (POSITION)", "element 1", "non-finite"],
+        );
+        // The vertex limit.
+        let err = read_mesh(
+            &embedded(doc.clone(), &bin),
+            &Limits {
+                max_vertices: 3,
+                ..Limits::default()
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("more than the limit of 3"), "{err}");
+    }
+
+    #[test]
+    fn broken_bytes_are_refused_with_a_message() {
+        let (doc, bin) = tetra_document();
+        let good = glb(&doc, &bin);
+        refused(&[], &["empty"]);
+        refused(b"hello", &["not a valid glTF"]);
+        refused(&good[..good.len() / 2], &["not a valid glTF"]);
+        // Every single-byte corruption either reads or is refused: never a panic.
+        for i in (0..good.len()).step_by(7) {
+            let mut flipped = good.clone();
+            flipped[i] ^= 0x5a;
+            let _ = read(&flipped);
+        }
+    }
 }

@@ -14,8 +14,8 @@
 //! This is how `rigidity synth gltf` makes ground truth from a real model, and how the
 //! tests read back the skinned GLB the solver's results are exported as.
 
-use gltf::animation::{Interpolation, Property};
 use gltf::accessor::Dimensions;
+use gltf::animation::{Interpolation, Property};
 use nalgebra::{Matrix3, Matrix4, Quaternion, Translation3, UnitQuaternion, Vector3};
 
 use crate::geometry::{Mesh, Real, RigidTransform, Vec3};
@@ -116,16 +116,15 @@ impl SceneGraph {
             let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
             let inverse_bind = match skin.inverse_bind_matrices() {
                 Some(acc) => {
-                    let loc = format!("{location}, {}", accessor::describe(&acc, "inverseBindMatrices"));
+                    let loc = format!(
+                        "{location}, {}",
+                        accessor::describe(&acc, "inverseBindMatrices")
+                    );
                     accessor::expect(&acc, &[Dimensions::Mat4], &loc)?;
                     if acc.count() != joints.len() {
                         return Err(InputError::at(
                             loc,
-                            format!(
-                                "has {} matrices for {} joints",
-                                acc.count(),
-                                joints.len()
-                            ),
+                            format!("has {} matrices for {} joints", acc.count(), joints.len()),
                         ));
                     }
                     let flat = accessor::read(&acc, &loaded.buffers, joints.len(), &loc)?;
@@ -227,7 +226,11 @@ fn topological_order(parents: &[Option<usize>]) -> Result<Vec<usize>, InputError
                 None => break,
             }
         }
-        let mut d = if depth[i] == usize::MAX { 0 } else { depth[i] + 1 };
+        let mut d = if depth[i] == usize::MAX {
+            0
+        } else {
+            depth[i] + 1
+        };
         for &c in chain.iter().rev() {
             if depth[c] == usize::MAX {
                 depth[c] = d;
@@ -382,7 +385,10 @@ impl SkinnedModel {
             if let Some(s) = inst.skin {
                 let joints = scene.skins[s].joints.len();
                 for v in inst.first..inst.first + inst.count {
-                    if let Some(&(j, _)) = geometry.influences[v].iter().find(|(j, _)| *j as usize >= joints) {
+                    if let Some(&(j, _)) = geometry.influences[v]
+                        .iter()
+                        .find(|(j, _)| *j as usize >= joints)
+                    {
                         return Err(InputError::at(
                             format!("skin {s}"),
                             format!("vertex {v} uses joint {j}, but the skin has {joints} joints"),
@@ -409,7 +415,11 @@ impl SkinnedModel {
     /// The clip called `name`; `"#i"` or a bare index selects clip `i` (clips may be
     /// unnamed).
     pub fn clip_index(&self, name: &str) -> Option<usize> {
-        if let Some(i) = self.clips.iter().position(|c| c.name.as_deref() == Some(name)) {
+        if let Some(i) = self
+            .clips
+            .iter()
+            .position(|c| c.name.as_deref() == Some(name))
+        {
             return Some(i);
         }
         let index: usize = name.strip_prefix('#').unwrap_or(name).parse().ok()?;
@@ -582,14 +592,25 @@ fn read_clips(loaded: &Loaded) -> Result<Vec<Clip>, InputError> {
             let out_loc = format!("{location}, {}", accessor::describe(&output, "output"));
             accessor::expect(&input, &[Dimensions::Scalar], &in_loc)?;
             let width = if path == Path::Rotation { 4 } else { 3 };
-            let want = if width == 4 { Dimensions::Vec4 } else { Dimensions::Vec3 };
+            let want = if width == 4 {
+                Dimensions::Vec4
+            } else {
+                Dimensions::Vec3
+            };
             accessor::expect(&output, &[want], &out_loc)?;
             let times = accessor::read(&input, &loaded.buffers, MAX_KEYS, &in_loc)?;
             if times.windows(2).any(|w| !(w[1] > w[0])) {
-                return Err(InputError::at(in_loc, "key times are not strictly increasing"));
+                return Err(InputError::at(
+                    in_loc,
+                    "key times are not strictly increasing",
+                ));
             }
             let interpolation = sampler.interpolation();
-            let per_key = if interpolation == Interpolation::CubicSpline { 3 } else { 1 };
+            let per_key = if interpolation == Interpolation::CubicSpline {
+                3
+            } else {
+                1
+            };
             if output.count() != times.len() * per_key {
                 return Err(InputError::at(
                     out_loc,
@@ -618,7 +639,11 @@ fn read_clips(loaded: &Loaded) -> Result<Vec<Clip>, InputError> {
             .iter()
             .map(|c| c.times[c.times.len() - 1])
             .fold(Real::NEG_INFINITY, Real::max);
-        let (start, end) = if channels.is_empty() { (0.0, 0.0) } else { (start, end) };
+        let (start, end) = if channels.is_empty() {
+            (0.0, 0.0)
+        } else {
+            (start, end)
+        };
         clips.push(Clip {
             name: animation.name().map(str::to_owned),
             start,

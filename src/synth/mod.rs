@@ -1,7 +1,8 @@
 //! Synthetic capture sessions with ground truth: the paper's two datasets (§6.1).
 //!
 //! Start with [`cylinder`] (1314 vertices, three segments, 22 frames) and [`dancer`]
-//! (an articulated 13-part figure, ~3000 vertices, 200 frames). Both return a
+//! (an articulated 13-part figure, ~3000 vertices, 200 frames); [`from_gltf`] makes one
+//! from any skinned, animated glTF, posed with its own skin and animation. Both return a
 //! [`SynthSequence`]: the reference [`Mesh`] (= frame 0's true pose), the observed
 //! [`Frame`]s and the [`GroundTruth`] the solver is judged against (see
 //! [`crate::metrics`]).
@@ -19,9 +20,11 @@
 
 mod cylinder;
 mod dancer;
+mod gltf;
 
 pub use cylinder::cylinder;
 pub use dancer::dancer;
+pub use gltf::from_gltf;
 
 use rand::Rng;
 use rand::seq::SliceRandom;
@@ -248,8 +251,8 @@ fn surface_samples(
         .unzip()
 }
 
-/// Observes every frame's true positions with one rng seeded from `opts.seed`, and
-/// assembles the sequence.
+/// Moves every vertex by its own part's transform, observes every frame, and assembles
+/// the sequence.
 fn assemble(
     name: &str,
     mesh: Mesh,
@@ -258,8 +261,6 @@ fn assemble(
     transforms: Vec<Vec<RigidTransform>>,
     opts: &SynthOptions,
 ) -> SynthSequence {
-    use rand::SeedableRng;
-
     let positions: Vec<Vec<Vec3>> = transforms
         .iter()
         .map(|frame| {
@@ -270,6 +271,25 @@ fn assemble(
                 .collect()
         })
         .collect();
+    assemble_posed(
+        name, mesh, part_names, labels, transforms, positions, FPS, opts,
+    )
+}
+
+/// Observes every frame's true `positions` (frame `i` at `i / fps` seconds) with one rng
+/// seeded from `opts.seed`, and assembles the sequence.
+fn assemble_posed(
+    name: &str,
+    mesh: Mesh,
+    part_names: Vec<String>,
+    labels: Vec<usize>,
+    transforms: Vec<Vec<RigidTransform>>,
+    positions: Vec<Vec<Vec3>>,
+    fps: Real,
+    opts: &SynthOptions,
+) -> SynthSequence {
+    use rand::SeedableRng;
+
     let diagonal = mesh.bbox().diagonal();
     let capture = capture_volume(&positions, diagonal);
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
@@ -280,7 +300,7 @@ fn assemble(
         let (points, flags, sources) =
             observe(pose, &mesh.triangles, opts, diagonal, &capture, &mut rng);
         frames.push(Frame {
-            time: i as Real / FPS,
+            time: i as Real / fps,
             points,
         });
         outliers.push(flags);
