@@ -14,10 +14,13 @@
 //! - [`evaluation`] — scores a solver run against a synthetic sequence's ground truth.
 //! - [`io`] — bytes ↔ types: glTF meshes in, frames in (JSON, PLY, raw), the skinned GLB
 //!   and the result documents out. No file system, no network.
+//! - [`service`] — `rigidity serve`: the HTTP API, the SQLite store, the job queue and its
+//!   workers.
 
 pub mod evaluation;
 pub mod geometry;
 pub mod io;
 pub mod metrics;
+pub mod service;
 pub mod solver;
 pub mod synth;

@@ -1,0 +1,787 @@
+//! `/v1/jobs`: submission, status, cancellation, progress events and results.
+
+use std::collections::VecDeque;
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use sqlx::Row;
+use sqlx::sqlite::SqliteRow;
+use utoipa::{IntoParams, ToSchema};
+
+use super::meshes::{OPEN_OWNER, find_mesh};
+use super::sequences::find_sequence;
+use super::{Page, RawBody, binary, created, json_body, page_of};
+use crate::io::result::FrameDocument;
+use crate::service::AppState;
+use crate::service::db::{decode_f32, decode_points, decode_vertex_ids, now_rfc3339, sha256_hex};
+use crate::service::problem::{ApiError, ApiResult, Problem};
+use crate::solver::{SolverError, SolverParams};
+
+/// Where a job is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JobStatus {
+    /// Waiting for a worker.
+    Queued,
+    /// A worker holds its lease and runs the solver.
+    Running,
+    /// Finished; the result is available.
+    Succeeded,
+    /// Finished with an error (`error` says why).
+    Failed,
+    /// Cancelled by a client.
+    Cancelled,
+}
+
+impl JobStatus {
+    /// Its name in the API and the store.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Succeeded => "succeeded",
+            Self::Failed => "failed",
+            Self::Cancelled => "cancelled",
+        }
+    }
+
+    /// Every status, in life order.
+    pub const ALL: [JobStatus; 5] = [
+        Self::Queued,
+        Self::Running,
+        Self::Succeeded,
+        Self::Failed,
+        Self::Cancelled,
+    ];
+
+    fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|v| v.as_str() == s)
+    }
+
+    /// Whether the job will not change any more.
+    pub fn is_final(self) -> bool {
+        matches!(self, Self::Succeeded | Self::Failed | Self::Cancelled)
+    }
+}
+
+/// The solver parameters (documentation of [`SolverParams`]; every field optional on input,
+/// every field present on output).
+#[allow(dead_code)]
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ParamsDoc {
+    /// Parts K (default 10).
+    #[schema(minimum = 1)]
+    clusters: Option<usize>,
+    /// Sliding window W in processed frames (default 2).
+    #[schema(minimum = 1)]
+    window: Option<usize>,
+    /// Process every n-th frame (default 1).
+    #[schema(minimum = 1)]
+    frame_step: Option<usize>,
+    /// Pairs kept per observation (default 10, at most 64).
+    #[schema(minimum = 1, maximum = 64)]
+    neighbors: Option<usize>,
+    /// Pairs fetched per observation (default 20, between `neighbors` and 256).
+    #[schema(minimum = 1, maximum = 256)]
+    fetch: Option<usize>,
+    /// EM iterations per frame, at most (default 50).
+    #[schema(minimum = 1)]
+    max_iterations: Option<usize>,
+    /// Relative log-likelihood change that ends a frame's EM (default 1e-4).
+    #[schema(minimum = 0)]
+    tolerance: Option<f64>,
+    /// Seed of every random choice (default 0).
+    seed: Option<u64>,
+    /// One σ shared by all parts (default true).
+    shared_variance: Option<bool>,
+    /// Starting outlier rate α, in (0, 1) (default 0.1).
+    #[schema(exclusive_minimum = 0, exclusive_maximum = 1)]
+    outlier_rate: Option<f64>,
+    /// σ floor on frame entry, fraction of the diagonal (default 0.05).
+    #[schema(exclusive_minimum = 0, exclusive_maximum = 1)]
+    sigma_reset: Option<f64>,
+    /// Floor of σ, fraction of the diagonal (default 1e-4, at most `sigma_reset`).
+    #[schema(exclusive_minimum = 0, exclusive_maximum = 1)]
+    sigma_floor: Option<f64>,
+    /// β below which a pair is not indexed (default 1e-3).
+    #[schema(minimum = 0, exclusive_maximum = 1)]
+    beta_threshold: Option<f64>,
+    /// Starving-part ratio (default 0.25; 0 disables it).
+    #[schema(minimum = 0, maximum = 1)]
+    starving_ratio: Option<f64>,
+    /// Covariance ridge, fraction of the diagonal (default 1e-3).
+    #[schema(exclusive_minimum = 0, exclusive_maximum = 1)]
+    covariance_ridge: Option<f64>,
+    /// σ annealing factor per iteration on frame entry (default 0.7; 0 disables it).
+    sigma_annealing: Option<f64>,
+    /// Constant-velocity start of each frame (default false).
+    motion_prediction: Option<bool>,
+    /// `kd_tree` (default) or `dense`.
+    #[schema(pattern = "^(kd_tree|dense)$")]
+    search: Option<String>,
+    /// Weight of the per-vertex motion evidence (default 3; 0 disables it).
+    #[schema(minimum = 0)]
+    motion_evidence: Option<f64>,
+}
+
+/// A job submission.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JobRequest {
+    /// The reference mesh.
+    pub mesh_id: String,
+    /// The sequence; the job uses the frames it has now.
+    pub sequence_id: String,
+    /// Solver parameters; each missing one takes the solver's default.
+    #[serde(default)]
+    #[schema(value_type = Option<ParamsDoc>)]
+    pub params: Option<SolverParams>,
+}
+
+/// Progress of a job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct ProgressDoc {
+    /// Processed frames whose EM has finished.
+    pub frames_done: usize,
+    /// Frames to process in all.
+    pub frames_total: usize,
+    /// Iteration of the current frame's EM.
+    pub iteration: usize,
+}
+
+/// Links of a job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobUrls {
+    /// The job.
+    #[serde(rename = "self")]
+    pub self_: String,
+    /// Its Server-Sent Events.
+    pub events: String,
+    /// Cancel it.
+    pub cancel: String,
+    /// The result summary (once succeeded).
+    pub result: String,
+    /// A processed frame in full: replace `{index}` with the sequence's frame index.
+    pub frames: String,
+    /// The skinned, animated GLB (once succeeded).
+    pub skinned_glb: String,
+}
+
+/// A job: the API resource and the queue entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobDoc {
+    /// Its id.
+    pub id: String,
+    /// Where it is in its life.
+    pub status: JobStatus,
+    /// The reference mesh.
+    pub mesh_id: String,
+    /// The sequence.
+    pub sequence_id: String,
+    /// Frames of the sequence the job uses (those it had at submission).
+    pub frame_count: usize,
+    /// Solver parameters, defaults filled in.
+    #[schema(value_type = ParamsDoc)]
+    pub params: SolverParams,
+    /// Progress of the current (or last) run.
+    pub progress: ProgressDoc,
+    /// Times a worker claimed it.
+    pub attempts: u32,
+    /// Whether a cancellation was asked for while it ran.
+    pub cancel_requested: bool,
+    /// Why it failed or was cancelled; `null` otherwise.
+    pub error: Option<Problem>,
+    /// Submission time, RFC 3339 UTC.
+    pub created_at: String,
+    /// First claim time.
+    pub started_at: Option<String>,
+    /// Time it reached a final status.
+    pub finished_at: Option<String>,
+    /// Related URLs.
+    pub urls: JobUrls,
+}
+
+/// The columns [`job_of`] reads.
+pub const JOB_COLUMNS: &str = "seq, id, status, mesh_id, sequence_id, frame_count, params, \
+     frames_done, frames_total, iteration, attempts, cancel_requested, error, created_at, \
+     started_at, finished_at";
+
+fn decode_error(column: &str, e: impl std::error::Error + Send + Sync + 'static) -> sqlx::Error {
+    sqlx::Error::ColumnDecode {
+        index: column.into(),
+        source: Box::new(e),
+    }
+}
+
+/// A job from a row of [`JOB_COLUMNS`].
+pub fn job_of(row: &SqliteRow) -> Result<JobDoc, sqlx::Error> {
+    let id: String = row.try_get("id")?;
+    let status: String = row.try_get("status")?;
+    let status = JobStatus::parse(&status).ok_or_else(|| sqlx::Error::ColumnDecode {
+        index: "status".into(),
+        source: format!("unknown status `{status}`").into(),
+    })?;
+    let params: String = row.try_get("params")?;
+    let params = serde_json::from_str(&params).map_err(|e| decode_error("params", e))?;
+    let error: Option<String> = row.try_get("error")?;
+    let error = error
+        .map(|e| serde_json::from_str(&e))
+        .transpose()
+        .map_err(|e| decode_error("error", e))?;
+    let base = format!("/v1/jobs/{id}");
+    Ok(JobDoc {
+        status,
+        mesh_id: row.try_get("mesh_id")?,
+        sequence_id: row.try_get("sequence_id")?,
+        frame_count: row.try_get::<i64, _>("frame_count")? as usize,
+        params,
+        progress: ProgressDoc {
+            frames_done: row.try_get::<i64, _>("frames_done")? as usize,
+            frames_total: row.try_get::<i64, _>("frames_total")? as usize,
+            iteration: row.try_get::<i64, _>("iteration")? as usize,
+        },
+        attempts: row.try_get::<i64, _>("attempts")? as u32,
+        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
+        error,
+        created_at: row.try_get("created_at")?,
+        started_at: row.try_get("started_at")?,
+        finished_at: row.try_get("finished_at")?,
+        urls: JobUrls {
+            self_: base.clone(),
+            events: format!("{base}/events"),
+            cancel: format!("{base}/cancel"),
+            result: format!("{base}/result"),
+            frames: format!("{base}/frames/{{index}}"),
+            skinned_glb: format!("{base}/skinned.glb"),
+        },
+        id,
+    })
+}
+
+/// The job `id` of `owner`, if any.
+pub async fn find_job(state: &AppState, owner: &str, id: &str) -> ApiResult<Option<JobDoc>> {
+    let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = ? AND owner = ?");
+    let row = sqlx::query(&sql)
+        .bind(id)
+        .bind(owner)
+        .fetch_optional(&state.db.read)
+        .await?;
+    Ok(row.as_ref().map(job_of).transpose()?)
+}
+
+async fn job_or_404(state: &AppState, id: &str) -> ApiResult<JobDoc> {
+    find_job(state, OPEN_OWNER, id)
+        .await?
+        .ok_or_else(|| ApiError::not_found("job", id))
+}
+
+/// Longest `Idempotency-Key` accepted.
+const MAX_IDEMPOTENCY_KEY: usize = 255;
+
+fn idempotency_key(headers: &HeaderMap) -> ApiResult<Option<String>> {
+    let Some(v) = headers.get("idempotency-key") else {
+        return Ok(None);
+    };
+    let key = v
+        .to_str()
+        .ok()
+        .filter(|k| !k.is_empty() && k.len() <= MAX_IDEMPOTENCY_KEY)
+        .ok_or_else(|| {
+            ApiError::invalid(
+                "Idempotency-Key",
+                format!("must be 1 to {MAX_IDEMPOTENCY_KEY} visible ASCII characters"),
+            )
+        })?;
+    Ok(Some(key.to_string()))
+}
+
+/// Submit a job.
+#[utoipa::path(
+    post,
+    path = "/v1/jobs",
+    tag = "jobs",
+    params(("Idempotency-Key" = Option<String>, Header,
+            description = "A retried submission with the same key and body returns the same job")),
+    request_body(content = JobRequest, content_type = "application/json"),
+    responses(
+        (status = 202, description = "Queued (or the job an earlier submission with this Idempotency-Key made)",
+         body = JobDoc, headers(("Location" = String, description = "The job's URL"))),
+        (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the upload limit", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unknown mesh or sequence, invalid parameter, or an Idempotency-Key reused with another body; `errors` names the field",
+         body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn create_job(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    RawBody(body): RawBody,
+) -> ApiResult<Response> {
+    let request: JobRequest = json_body(&headers, &body)?;
+    let solver_params = request.params.clone().unwrap_or_default();
+    let key = idempotency_key(&headers)?;
+    let mesh = find_mesh(&state, OPEN_OWNER, &request.mesh_id)
+        .await?
+        .ok_or_else(|| {
+            ApiError::invalid("mesh_id", format!("no mesh with id `{}`", request.mesh_id))
+        })?;
+    let sequence = find_sequence(&state, OPEN_OWNER, &request.sequence_id)
+        .await?
+        .ok_or_else(|| {
+            ApiError::invalid(
+                "sequence_id",
+                format!("no sequence with id `{}`", request.sequence_id),
+            )
+        })?;
+    if sequence.frame_count == 0 {
+        return Err(ApiError::invalid(
+            "sequence_id",
+            format!("sequence `{}` has no frames yet", sequence.id),
+        ));
+    }
+    if let Err(SolverError::InvalidParameter { field, message }) =
+        solver_params.validate(mesh.vertex_count)
+    {
+        return Err(ApiError::invalid(format!("params.{field}"), message));
+    }
+    let params = serde_json::to_string(&solver_params).map_err(|e| ApiError::internal(&e))?;
+    let hash = sha256_hex(
+        serde_json::to_string(&(&request.mesh_id, &request.sequence_id, &params))
+            .unwrap_or_default()
+            .as_bytes(),
+    );
+    let mut tx = state.db.begin_immediate().await?;
+    if let Some(key) = &key {
+        let existing: Option<(String, Option<String>)> = sqlx::query_as(
+            "SELECT id, request_hash FROM jobs WHERE owner = ? AND idempotency_key = ?",
+        )
+        .bind(OPEN_OWNER)
+        .bind(key)
+        .fetch_optional(&mut *tx)
+        .await?;
+        if let Some((id, existing_hash)) = existing {
+            drop(tx);
+            if existing_hash.as_deref() != Some(hash.as_str()) {
+                return Err(ApiError::invalid(
+                    "Idempotency-Key",
+                    format!("key already used by job `{id}` with another body"),
+                ));
+            }
+            let job = job_or_404(&state, &id).await?;
+            let mut r = created(StatusCode::ACCEPTED, &job.urls.self_, &job);
+            r.headers_mut()
+                .insert("idempotent-replayed", HeaderValue::from_static("true"));
+            return Ok(r);
+        }
+    }
+    let frame_count: i64 = sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ?")
+        .bind(&sequence.id)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or_else(|| ApiError::invalid("sequence_id", "the sequence was just deleted"))?;
+    let id = uuid::Uuid::new_v4().to_string();
+    sqlx::query(
+        "INSERT INTO jobs (id, owner, mesh_id, sequence_id, frame_count, params, status, \
+         idempotency_key, request_hash, created_at) VALUES (?, ?, ?, ?, ?, ?, 'queued', ?, ?, ?)",
+    )
+    .bind(&id)
+    .bind(OPEN_OWNER)
+    .bind(&mesh.id)
+    .bind(&sequence.id)
+    .bind(frame_count)
+    .bind(&params)
+    .bind(&key)
+    .bind(&hash)
+    .bind(now_rfc3339())
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    state.wake.notify_one();
+    let job = job_or_404(&state, &id).await?;
+    Ok(created(StatusCode::ACCEPTED, &job.urls.self_, &job))
+}
+
+/// Filters and paging of the job listing.
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct JobsQuery {
+    /// Only jobs with this status.
+    pub status: Option<JobStatus>,
+    /// Items per page, 1 to 200 (default 50).
+    #[param(minimum = 1, maximum = 200)]
+    pub page_size: Option<u32>,
+    /// `next_page_token` of the previous page.
+    #[param(pattern = "^[0-9]{1,18}$")]
+    pub page_token: Option<String>,
+}
+
+/// List jobs, oldest first.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs",
+    tag = "jobs",
+    params(JobsQuery),
+    responses(
+        (status = 200, description = "A page of jobs", body = Page<JobDoc>),
+        (status = 400, description = "Malformed query (e.g. an unknown status)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Bad page size or token", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn list_jobs(
+    State(state): State<AppState>,
+    Query(q): Query<JobsQuery>,
+) -> ApiResult<axum::Json<Page<JobDoc>>> {
+    let (size, after) = super::PageQuery {
+        page_size: q.page_size,
+        page_token: q.page_token.clone(),
+    }
+    .bounds()?;
+    let sql = format!(
+        "SELECT {JOB_COLUMNS} FROM jobs WHERE owner = ? AND seq > ? \
+         AND (?3 IS NULL OR status = ?3) ORDER BY seq LIMIT ?4"
+    );
+    let rows = sqlx::query(&sql)
+        .bind(OPEN_OWNER)
+        .bind(after)
+        .bind(q.status.map(JobStatus::as_str))
+        .bind(size + 1)
+        .fetch_all(&state.db.read)
+        .await?;
+    let rows = rows
+        .iter()
+        .map(|r| Ok((r.try_get::<i64, _>("seq")?, job_of(r)?)))
+        .collect::<Result<Vec<_>, sqlx::Error>>()?;
+    Ok(axum::Json(page_of(rows, size)))
+}
+
+/// One job.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}",
+    tag = "jobs",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The job", body = JobDoc),
+        (status = 404, description = "No such job", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn get_job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<axum::Json<JobDoc>> {
+    job_or_404(&state, &id).await.map(axum::Json)
+}
+
+/// Cancel a job: a queued one at once, a running one at its next iteration.
+#[utoipa::path(
+    post,
+    path = "/v1/jobs/{id}/cancel",
+    tag = "jobs",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "Cancelled (it was queued)", body = JobDoc),
+        (status = 202, description = "Cancellation requested (it is running; it stops at its next iteration)", body = JobDoc),
+        (status = 404, description = "No such job", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job has already finished", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn cancel_job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let mut tx = state.db.begin_immediate().await?;
+    let status: Option<String> =
+        sqlx::query_scalar("SELECT status FROM jobs WHERE id = ? AND owner = ?")
+            .bind(&id)
+            .bind(OPEN_OWNER)
+            .fetch_optional(&mut *tx)
+            .await?;
+    let Some(status) = status.as_deref().and_then(JobStatus::parse) else {
+        return Err(ApiError::not_found("job", &id));
+    };
+    let code = match status {
+        JobStatus::Queued => {
+            let problem = cancelled_problem();
+            sqlx::query(
+                "UPDATE jobs SET status = 'cancelled', cancel_requested = 1, error = ?, \
+                 finished_at = ? WHERE id = ?",
+            )
+            .bind(serde_json::to_string(&problem).unwrap_or_default())
+            .bind(now_rfc3339())
+            .bind(&id)
+            .execute(&mut *tx)
+            .await?;
+            StatusCode::OK
+        }
+        JobStatus::Running => {
+            sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = ?")
+                .bind(&id)
+                .execute(&mut *tx)
+                .await?;
+            StatusCode::ACCEPTED
+        }
+        done => {
+            return Err(ApiError::conflict(format!(
+                "job `{id}` has already finished ({})",
+                done.as_str()
+            )));
+        }
+    };
+    tx.commit().await?;
+    state.signal_cancel(&id);
+    let job = job_or_404(&state, &id).await?;
+    Ok((code, axum::Json(job)).into_response())
+}
+
+/// The problem object of a job cancelled by a client.
+pub fn cancelled_problem() -> Problem {
+    ApiError::new(
+        StatusCode::CONFLICT,
+        "cancelled",
+        "the job was cancelled by a client",
+    )
+    .problem
+}
+
+/// How often an event stream looks at its job.
+const EVENT_POLL: Duration = Duration::from_millis(150);
+
+struct EventCursor {
+    state: AppState,
+    id: String,
+    status: Option<JobStatus>,
+    progress: Option<ProgressDoc>,
+    pending: VecDeque<Event>,
+    first: bool,
+    done: bool,
+}
+
+fn event(name: &str, data: &impl Serialize) -> Event {
+    Event::default()
+        .event(name)
+        .data(serde_json::to_string(data).unwrap_or_default())
+}
+
+impl EventCursor {
+    /// Looks at the job once and queues what changed.
+    async fn poll(&mut self) {
+        let job = match find_job(&self.state, OPEN_OWNER, &self.id).await {
+            Ok(Some(job)) => job,
+            Ok(None) => {
+                self.pending.push_back(event(
+                    "done",
+                    &serde_json::json!({"id": self.id, "status": "deleted"}),
+                ));
+                self.done = true;
+                return;
+            }
+            // A busy database: try again at the next tick.
+            Err(_) => return,
+        };
+        if self.status != Some(job.status) {
+            self.status = Some(job.status);
+            self.pending.push_back(event("status", &job));
+        }
+        if self.progress != Some(job.progress) {
+            self.progress = Some(job.progress);
+            self.pending.push_back(event("progress", &job.progress));
+        }
+        if job.status.is_final() {
+            self.pending.push_back(event("done", &job));
+            self.done = true;
+        }
+    }
+
+    async fn next(mut self) -> Option<(Result<Event, Infallible>, Self)> {
+        loop {
+            if let Some(e) = self.pending.pop_front() {
+                return Some((Ok(e), self));
+            }
+            if self.done {
+                return None;
+            }
+            if !self.first {
+                let mut shutdown = self.state.shutdown.clone();
+                tokio::select! {
+                    () = tokio::time::sleep(EVENT_POLL) => {},
+                    _ = shutdown.wait_for(|s| *s) => return None,
+                }
+            }
+            self.first = false;
+            self.poll().await;
+        }
+    }
+}
+
+/// Server-Sent Events of a job: `status` (with the job), `progress` (throttled), and a last
+/// `done` (with the final job), then the stream closes. The current state comes first.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/events",
+    tag = "jobs",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "An event stream: `status`, `progress`, then `done`",
+         body = String, content_type = "text/event-stream"),
+        (status = 404, description = "No such job", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn job_events(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    job_or_404(&state, &id).await?;
+    let cursor = EventCursor {
+        state,
+        id,
+        status: None,
+        progress: None,
+        pending: VecDeque::new(),
+        first: true,
+        done: false,
+    };
+    let stream = futures_util::stream::unfold(cursor, EventCursor::next);
+    Ok(Sse::new(stream)
+        .keep_alive(KeepAlive::default())
+        .into_response())
+}
+
+async fn succeeded_job(state: &AppState, id: &str) -> ApiResult<JobDoc> {
+    let job = job_or_404(state, id).await?;
+    if job.status != JobStatus::Succeeded {
+        return Err(ApiError::conflict(format!(
+            "job `{id}` is {}; its result exists once it has succeeded",
+            job.status.as_str()
+        )));
+    }
+    Ok(job)
+}
+
+/// The result summary: parts, weights β, labels and every frame's transforms.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/result",
+    tag = "results",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The result document: `job_id`, `vertex_count`, `clusters`, \
+          `parts`, `weights` (V rows of K), `labels`, `frames` (transforms and fit statistics)",
+         body = Object),
+        (status = 404, description = "No such job", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job has not succeeded (yet)", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn job_result(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    succeeded_job(&state, &id).await?;
+    let summary: Option<String> =
+        sqlx::query_scalar("SELECT summary FROM results WHERE job_id = ?")
+            .bind(&id)
+            .fetch_optional(&state.db.read)
+            .await?;
+    let summary = summary
+        .ok_or_else(|| ApiError::internal(&format!("job {id} succeeded without a result")))?;
+    let mut r = Response::new(axum::body::Body::from(summary));
+    r.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    Ok(r)
+}
+
+/// One processed frame in full: the deformed reference and per-observation results.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/frames/{index}",
+    tag = "results",
+    params(
+        ("id" = String, Path, description = "Job id"),
+        ("index" = u32, Path, description = "The sequence's frame index", minimum = 0, maximum = 2147483647),
+    ),
+    responses(
+        (status = 200, description = "`index`, `time`, `vertices` (V × [x, y, z]), \
+          `outlier_probability` and `vertex_of_observation` (one per observation, upload order)",
+         body = Object),
+        (status = 400, description = "The index is not a number", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such job, or the job did not process this frame", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job has not succeeded (yet)", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn job_frame(
+    State(state): State<AppState>,
+    Path((id, index)): Path<(String, u32)>,
+) -> ApiResult<axum::Json<FrameDocument>> {
+    succeeded_job(&state, &id).await?;
+    let row = sqlx::query(
+        "SELECT time, vertices, outlier_probability, vertex_of_observation FROM result_frames \
+         WHERE job_id = ? AND idx = ?",
+    )
+    .bind(&id)
+    .bind(i64::from(index))
+    .fetch_optional(&state.db.read)
+    .await?
+    .ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "not-found",
+            format!("job `{id}` did not process frame {index}"),
+        )
+    })?;
+    let corrupt = || ApiError::internal(&format!("corrupt result blob for job {id} frame {index}"));
+    let vertices = decode_points(&row.try_get::<Vec<u8>, _>("vertices")?).ok_or_else(corrupt)?;
+    let outliers =
+        decode_f32(&row.try_get::<Vec<u8>, _>("outlier_probability")?).ok_or_else(corrupt)?;
+    let owners = decode_vertex_ids(&row.try_get::<Vec<u8>, _>("vertex_of_observation")?)
+        .ok_or_else(corrupt)?;
+    Ok(axum::Json(FrameDocument {
+        index: index as usize,
+        time: row.try_get("time")?,
+        vertices: vertices.iter().map(|p| [p.x, p.y, p.z]).collect(),
+        outlier_probability: outliers.into_iter().map(f64::from).collect(),
+        vertex_of_observation: owners,
+    }))
+}
+
+/// The skinned, animated GLB of the result.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/skinned.glb",
+    tag = "results",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "glTF binary: the mesh skinned to one joint per part, animated through the frames",
+         body = super::meshes::BinaryBody, content_type = "model/gltf-binary"),
+        (status = 404, description = "No such job", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job has not succeeded (yet)", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn skinned_glb(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    succeeded_job(&state, &id).await?;
+    let glb: Option<Vec<u8>> = sqlx::query_scalar("SELECT glb FROM results WHERE job_id = ?")
+        .bind(&id)
+        .fetch_optional(&state.db.read)
+        .await?;
+    let glb =
+        glb.ok_or_else(|| ApiError::internal(&format!("job {id} succeeded without a GLB")))?;
+    Ok(binary("model/gltf-binary", glb))
+}

@@ -1,0 +1,695 @@
+//! `/v1/sequences`: capture sequences, uploaded whole or streamed frame by frame.
+
+use axum::extract::{FromRequest, Multipart, Path, Query, Request, State};
+use axum::http::{HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use sqlx::sqlite::SqliteRow;
+use sqlx::{Row, Sqlite, Transaction};
+use utoipa::{IntoParams, ToSchema};
+
+use super::meshes::{BinaryBody, OPEN_OWNER, check_name};
+use super::{Page, PageQuery, RawBody, blocking, content_type, created, is_json, page_of};
+use crate::geometry::Frame;
+use crate::io::InputError;
+use crate::service::AppState;
+use crate::service::db::{encode_points, now_rfc3339, sha256_hex};
+use crate::service::problem::{ApiError, ApiResult, FieldError, Problem};
+
+/// One stored request body of a sequence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct UploadDoc {
+    /// Its id.
+    pub id: String,
+    /// Its content type.
+    pub content_type: String,
+    /// Its size in bytes.
+    pub size_bytes: i64,
+    /// Lower-case hex sha256 of the bytes, kept byte for byte.
+    pub sha256: String,
+    /// When it arrived.
+    pub created_at: String,
+}
+
+/// A stored sequence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SequenceDoc {
+    /// Its id.
+    pub id: String,
+    /// Its name (from the document or `?name=`).
+    pub name: Option<String>,
+    /// Frames stored so far.
+    pub frame_count: usize,
+    /// Points of each frame, in order.
+    pub point_counts: Vec<usize>,
+    /// Time of each frame in seconds, strictly increasing.
+    pub times: Vec<f64>,
+    /// Creation time, RFC 3339 UTC.
+    pub created_at: String,
+    /// The request bodies that made it, in order (one per PLY part or appended frame).
+    pub uploads: Vec<UploadDoc>,
+}
+
+/// A frame appended to a sequence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct FrameAppended {
+    /// The sequence.
+    pub sequence_id: String,
+    /// The new frame's index.
+    pub index: usize,
+    /// Its time in seconds.
+    pub time: f64,
+    /// Its points.
+    pub point_count: usize,
+    /// Frames in the sequence now.
+    pub frame_count: usize,
+    /// sha256 of the uploaded bytes.
+    pub sha256: String,
+}
+
+/// The JSON form of a sequence upload (documentation only; parsed by the I/O reader).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceUpload {
+    /// Optional name.
+    pub name: Option<String>,
+    /// The frames, in order.
+    pub frames: Vec<FrameUpload>,
+}
+
+/// One frame in JSON.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FrameUpload {
+    /// Seconds; default `index / 30`. Strictly increasing along the sequence.
+    pub time: Option<f64>,
+    /// Observed points `[x, y, z]`, in capture order; at least one.
+    #[schema(min_items = 1)]
+    pub points: Vec<[f64; 3]>,
+}
+
+/// `?time=` of a PLY or raw frame.
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct TimeQuery {
+    /// Time of a PLY or raw frame in seconds (default `index / 30`); JSON frames carry theirs.
+    pub time: Option<f64>,
+}
+
+/// Frames must move forward in time: the skinned animation needs increasing key times.
+fn check_times(frames: &[Frame], previous: Option<f64>, first_index: usize) -> ApiResult<()> {
+    let mut last = previous;
+    for (i, f) in frames.iter().enumerate() {
+        let index = first_index + i;
+        if !f.time.is_finite() {
+            return Err(time_error(index, format!("must be finite, got {}", f.time)));
+        }
+        if let Some(l) = last {
+            if f.time <= l {
+                return Err(time_error(
+                    index,
+                    format!(
+                        "must be later than the previous frame's time {l}, got {}",
+                        f.time
+                    ),
+                ));
+            }
+        }
+        last = Some(f.time);
+    }
+    Ok(())
+}
+
+fn time_error(index: usize, message: String) -> ApiError {
+    let location = format!("frames[{index}].time");
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "invalid",
+        format!("{location}: {message}"),
+    )
+    .with_errors(vec![FieldError {
+        location,
+        message,
+        frame: Some(index),
+    }])
+}
+
+struct Part {
+    content_type: String,
+    bytes: Vec<u8>,
+}
+
+async fn insert_upload(
+    tx: &mut Transaction<'static, Sqlite>,
+    part: &Part,
+    now: &str,
+) -> Result<(String, String), sqlx::Error> {
+    let id = uuid::Uuid::new_v4().to_string();
+    let sha = sha256_hex(&part.bytes);
+    sqlx::query(
+        "INSERT INTO uploads (id, owner, content_type, sha256, size_bytes, bytes, created_at) \
+         VALUES (?, ?, ?, ?, ?, ?, ?)",
+    )
+    .bind(&id)
+    .bind(OPEN_OWNER)
+    .bind(&part.content_type)
+    .bind(&sha)
+    .bind(part.bytes.len() as i64)
+    .bind(&part.bytes)
+    .bind(now)
+    .execute(&mut **tx)
+    .await?;
+    Ok((id, sha))
+}
+
+async fn insert_frame(
+    tx: &mut Transaction<'static, Sqlite>,
+    sequence_id: &str,
+    index: usize,
+    frame: &Frame,
+    upload_id: &str,
+) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "INSERT INTO frames (sequence_id, idx, time, point_count, points, upload_id) \
+         VALUES (?, ?, ?, ?, ?, ?)",
+    )
+    .bind(sequence_id)
+    .bind(index as i64)
+    .bind(frame.time)
+    .bind(frame.points.len() as i64)
+    .bind(encode_points(&frame.points))
+    .bind(upload_id)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// Whether a JSON sequence document holds no frame at all (a session to be streamed).
+fn empty_sequence(bytes: &[u8]) -> Option<Option<String>> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Empty {
+        name: Option<String>,
+        frames: Vec<serde_json::Value>,
+    }
+    serde_json::from_slice::<Empty>(bytes)
+        .ok()
+        .filter(|e| e.frames.is_empty())
+        .map(|e| e.name)
+}
+
+async fn read_multipart(mut multipart: Multipart) -> ApiResult<Vec<Part>> {
+    let mut parts = Vec::new();
+    loop {
+        let field = match multipart.next_field().await {
+            Ok(Some(f)) => f,
+            Ok(None) => break,
+            Err(e) => return Err(multipart_error(e)),
+        };
+        let ct = field
+            .content_type()
+            .unwrap_or("application/x-ply")
+            .to_string();
+        let bytes = field.bytes().await.map_err(multipart_error)?;
+        parts.push(Part {
+            content_type: ct,
+            bytes: bytes.to_vec(),
+        });
+    }
+    Ok(parts)
+}
+
+fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError {
+    let status = e.status();
+    if status == StatusCode::PAYLOAD_TOO_LARGE {
+        ApiError::new(
+            status,
+            "payload-too-large",
+            "the request body is over the upload limit (RIGIDITY_MAX_BODY_BYTES)",
+        )
+    } else {
+        ApiError::bad_request(format!("malformed multipart body: {}", e.body_text()))
+    }
+}
+
+const SEQUENCE_TYPES: [&str; 2] = ["application/json", "multipart/form-data"];
+
+/// Upload a sequence: a JSON document, or one PLY part per frame in order.
+#[utoipa::path(
+    post,
+    path = "/v1/sequences",
+    tag = "sequences",
+    params(super::meshes::NameQuery),
+    request_body(
+        description = "A JSON sequence (`frames` may be empty, to stream frames later), or \
+                       multipart/form-data with one PLY part per frame, in order.",
+        content(
+            (SequenceUpload = "application/json"),
+            (BinaryBody = "multipart/form-data"),
+        )
+    ),
+    responses(
+        (status = 201, description = "Stored", body = SequenceDoc,
+         headers(("Location" = String, description = "The sequence's URL"))),
+        (status = 400, description = "Malformed JSON or multipart body", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the upload limit", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Neither JSON nor multipart", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid frames; `errors` names the frame and point", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn create_sequence(
+    State(state): State<AppState>,
+    Query(q): Query<super::meshes::NameQuery>,
+    request: Request,
+) -> ApiResult<Response> {
+    check_name(&q.name)?;
+    let ct = content_type(request.headers());
+    let limits = state.config.limits;
+    let json = is_json(ct.as_deref());
+    let (name, frames, parts) = if json {
+        let RawBody(body) = RawBody::from_request(request, &state).await?;
+        super::check_json_syntax(&body)?;
+        let bytes = body.to_vec();
+        let (name, frames) = if let Some(name) = empty_sequence(&bytes) {
+            (name, Vec::new())
+        } else {
+            let b = bytes.clone();
+            let seq = blocking(move || crate::io::frames::read_sequence_json(&b, &limits))
+                .await?
+                .map_err(|e| ApiError::input(&e))?;
+            (seq.name, seq.frames)
+        };
+        let part = Part {
+            content_type: "application/json".into(),
+            bytes,
+        };
+        (name, frames, vec![part])
+    } else if ct.as_deref() == Some("multipart/form-data") {
+        let multipart = Multipart::from_request(request, &state)
+            .await
+            .map_err(|e| ApiError::bad_request(e.body_text()))?;
+        let parts = read_multipart(multipart).await?;
+        if parts.len() > limits.max_frames {
+            return Err(ApiError::invalid(
+                "body",
+                format!("more than {} frames", limits.max_frames),
+            ));
+        }
+        let owned: Vec<Vec<u8>> = parts.iter().map(|p| p.bytes.clone()).collect();
+        let frames = blocking(move || {
+            owned
+                .iter()
+                .enumerate()
+                .map(|(i, b)| crate::io::frames::read_ply(b, i, None, &limits))
+                .collect::<Result<Vec<_>, InputError>>()
+        })
+        .await?
+        .map_err(|e| ApiError::input(&e))?;
+        (None, frames, parts)
+    } else {
+        return Err(ApiError::unsupported_media_type(
+            ct.as_deref(),
+            &SEQUENCE_TYPES,
+        ));
+    };
+    check_times(&frames, None, 0)?;
+    let name = q.name.or(name);
+    check_name(&name)?;
+    let id = uuid::Uuid::new_v4().to_string();
+    let now = now_rfc3339();
+    let mut tx = state.db.begin_immediate().await?;
+    let mut upload_ids = Vec::with_capacity(parts.len());
+    for p in &parts {
+        upload_ids.push(insert_upload(&mut tx, p, &now).await?.0);
+    }
+    // JSON: one upload for the document and all its frames; multipart: one per part.
+    let document = if json { upload_ids.first() } else { None };
+    sqlx::query(
+        "INSERT INTO sequences (id, owner, name, frame_count, upload_id, created_at) \
+         VALUES (?, ?, ?, ?, ?, ?)",
+    )
+    .bind(&id)
+    .bind(OPEN_OWNER)
+    .bind(&name)
+    .bind(frames.len() as i64)
+    .bind(document)
+    .bind(&now)
+    .execute(&mut *tx)
+    .await?;
+    for (i, f) in frames.iter().enumerate() {
+        let upload = document.or(upload_ids.get(i));
+        insert_frame(&mut tx, &id, i, f, upload.map_or("", |u| u.as_str())).await?;
+    }
+    tx.commit().await?;
+    let doc = find_sequence(&state, OPEN_OWNER, &id)
+        .await?
+        .ok_or_else(|| ApiError::internal(&"a sequence vanished after its insert"))?;
+    Ok(created(
+        StatusCode::CREATED,
+        &format!("/v1/sequences/{id}"),
+        &doc,
+    ))
+}
+
+const FRAME_TYPES: [&str; 3] = [
+    "application/json",
+    "application/x-ply",
+    "application/octet-stream",
+];
+
+/// Append one frame to a sequence (a capture client streaming a session).
+#[utoipa::path(
+    post,
+    path = "/v1/sequences/{id}/frames",
+    tag = "sequences",
+    params(("id" = String, Path, description = "Sequence id"), TimeQuery),
+    request_body(
+        description = "JSON `{\"time\"?, \"points\"}`, a PLY file, or raw little-endian f32 x, y, z.",
+        content(
+            (FrameUpload = "application/json"),
+            (BinaryBody = "application/x-ply"),
+            (BinaryBody = "application/octet-stream"),
+        )
+    ),
+    responses(
+        (status = 201, description = "Appended", body = FrameAppended,
+         headers(("Location" = String, description = "The sequence's URL"))),
+        (status = 400, description = "Malformed body", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such sequence", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Another frame was appended at the same moment; retry", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the upload limit", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Unsupported content type", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid frame, or a time not after the last frame's", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn append_frame(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(q): Query<TimeQuery>,
+    headers: HeaderMap,
+    RawBody(body): RawBody,
+) -> ApiResult<Response> {
+    let ct = content_type(&headers);
+    let kind = match ct.as_deref() {
+        c if is_json(c) => "application/json",
+        Some("application/x-ply") => "application/x-ply",
+        Some("application/octet-stream") => "application/octet-stream",
+        other => return Err(ApiError::unsupported_media_type(other, &FRAME_TYPES)),
+    };
+    if let Some(t) = q.time {
+        if !t.is_finite() {
+            return Err(ApiError::invalid(
+                "time",
+                format!("must be finite, got {t}"),
+            ));
+        }
+    }
+    let (count, last_time) = sequence_tail(&state, &id).await?;
+    let limits = state.config.limits;
+    if count >= limits.max_frames {
+        return Err(ApiError::invalid(
+            "frames",
+            format!(
+                "the sequence already holds the maximum of {} frames",
+                limits.max_frames
+            ),
+        ));
+    }
+    if kind == "application/json" {
+        super::check_json_syntax(&body)?;
+    }
+    let bytes = body.to_vec();
+    let b = bytes.clone();
+    let time = q.time;
+    let frame = blocking(move || match kind {
+        "application/json" => crate::io::frames::read_frame_json(&b, count, &limits),
+        "application/x-ply" => crate::io::frames::read_ply(&b, count, time, &limits),
+        _ => crate::io::frames::read_raw_f32(&b, count, time, &limits),
+    })
+    .await?
+    .map_err(|e| ApiError::input(&e))?;
+    if let Some(last) = last_time {
+        if !(frame.time > last) {
+            return Err(ApiError::invalid(
+                "time",
+                format!(
+                    "must be later than the last frame's time {last}, got {}",
+                    frame.time
+                ),
+            ));
+        }
+    }
+    let now = now_rfc3339();
+    let mut tx = state.db.begin_immediate().await?;
+    let current: Option<i64> =
+        sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ? AND owner = ?")
+            .bind(&id)
+            .bind(OPEN_OWNER)
+            .fetch_optional(&mut *tx)
+            .await?;
+    match current {
+        None => return Err(ApiError::not_found("sequence", &id)),
+        Some(c) if c as usize != count => {
+            return Err(ApiError::conflict(
+                "another frame was appended to this sequence at the same moment; retry",
+            ));
+        }
+        Some(_) => {}
+    }
+    let part = Part {
+        content_type: kind.to_string(),
+        bytes,
+    };
+    let (upload_id, sha) = insert_upload(&mut tx, &part, &now).await?;
+    insert_frame(&mut tx, &id, count, &frame, &upload_id).await?;
+    sqlx::query("UPDATE sequences SET frame_count = frame_count + 1 WHERE id = ?")
+        .bind(&id)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    let doc = FrameAppended {
+        sequence_id: id.clone(),
+        index: count,
+        time: frame.time,
+        point_count: frame.points.len(),
+        frame_count: count + 1,
+        sha256: sha,
+    };
+    Ok(created(
+        StatusCode::CREATED,
+        &format!("/v1/sequences/{id}"),
+        &doc,
+    ))
+}
+
+/// `(frame_count, last frame's time)` of a sequence, or 404.
+async fn sequence_tail(state: &AppState, id: &str) -> ApiResult<(usize, Option<f64>)> {
+    let count: Option<i64> =
+        sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ? AND owner = ?")
+            .bind(id)
+            .bind(OPEN_OWNER)
+            .fetch_optional(&state.db.read)
+            .await?;
+    let Some(count) = count else {
+        return Err(ApiError::not_found("sequence", id));
+    };
+    let last: Option<f64> = sqlx::query_scalar(
+        "SELECT time FROM frames WHERE sequence_id = ? ORDER BY idx DESC LIMIT 1",
+    )
+    .bind(id)
+    .fetch_optional(&state.db.read)
+    .await?;
+    Ok((count as usize, last))
+}
+
+fn sequence_head(row: &SqliteRow) -> Result<(i64, SequenceDoc), sqlx::Error> {
+    Ok((
+        row.try_get("seq")?,
+        SequenceDoc {
+            id: row.try_get("id")?,
+            name: row.try_get("name")?,
+            frame_count: row.try_get::<i64, _>("frame_count")? as usize,
+            point_counts: Vec::new(),
+            times: Vec::new(),
+            created_at: row.try_get("created_at")?,
+            uploads: Vec::new(),
+        },
+    ))
+}
+
+async fn fill_sequence(state: &AppState, doc: &mut SequenceDoc) -> Result<(), sqlx::Error> {
+    let rows =
+        sqlx::query("SELECT point_count, time FROM frames WHERE sequence_id = ? ORDER BY idx")
+            .bind(&doc.id)
+            .fetch_all(&state.db.read)
+            .await?;
+    for r in &rows {
+        doc.point_counts
+            .push(r.try_get::<i64, _>("point_count")? as usize);
+        doc.times.push(r.try_get("time")?);
+    }
+    let uploads = sqlx::query(
+        "SELECT u.id, u.content_type, u.size_bytes, u.sha256, u.created_at FROM uploads u \
+         WHERE u.id IN (SELECT upload_id FROM frames WHERE sequence_id = ?1) \
+            OR u.id = (SELECT upload_id FROM sequences WHERE id = ?1) \
+         ORDER BY u.rowid",
+    )
+    .bind(&doc.id)
+    .fetch_all(&state.db.read)
+    .await?;
+    for u in &uploads {
+        doc.uploads.push(UploadDoc {
+            id: u.try_get("id")?,
+            content_type: u.try_get("content_type")?,
+            size_bytes: u.try_get("size_bytes")?,
+            sha256: u.try_get("sha256")?,
+            created_at: u.try_get("created_at")?,
+        });
+    }
+    Ok(())
+}
+
+/// The sequence `id` of `owner`, with its frames' counts and times.
+pub async fn find_sequence(
+    state: &AppState,
+    owner: &str,
+    id: &str,
+) -> ApiResult<Option<SequenceDoc>> {
+    let row = sqlx::query(
+        "SELECT seq, id, name, frame_count, created_at FROM sequences WHERE id = ? AND owner = ?",
+    )
+    .bind(id)
+    .bind(owner)
+    .fetch_optional(&state.db.read)
+    .await?;
+    let Some(row) = row else {
+        return Ok(None);
+    };
+    let (_, mut doc) = sequence_head(&row)?;
+    fill_sequence(state, &mut doc).await?;
+    Ok(Some(doc))
+}
+
+/// List sequences, oldest first.
+#[utoipa::path(
+    get,
+    path = "/v1/sequences",
+    tag = "sequences",
+    params(PageQuery),
+    responses(
+        (status = 200, description = "A page of sequences", body = Page<SequenceDoc>),
+        (status = 400, description = "Malformed query", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Bad page size or token", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn list_sequences(
+    State(state): State<AppState>,
+    Query(q): Query<PageQuery>,
+) -> ApiResult<axum::Json<Page<SequenceDoc>>> {
+    let (size, after) = q.bounds()?;
+    let rows = sqlx::query(
+        "SELECT seq, id, name, frame_count, created_at FROM sequences \
+         WHERE owner = ? AND seq > ? ORDER BY seq LIMIT ?",
+    )
+    .bind(OPEN_OWNER)
+    .bind(after)
+    .bind(size + 1)
+    .fetch_all(&state.db.read)
+    .await?;
+    let mut items = rows
+        .iter()
+        .map(sequence_head)
+        .collect::<Result<Vec<_>, sqlx::Error>>()?;
+    for (_, doc) in items.iter_mut().take(size as usize) {
+        fill_sequence(&state, doc).await?;
+    }
+    Ok(axum::Json(page_of(items, size)))
+}
+
+/// One sequence.
+#[utoipa::path(
+    get,
+    path = "/v1/sequences/{id}",
+    tag = "sequences",
+    params(("id" = String, Path, description = "Sequence id")),
+    responses(
+        (status = 200, description = "The sequence", body = SequenceDoc),
+        (status = 404, description = "No such sequence", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn get_sequence(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<axum::Json<SequenceDoc>> {
+    find_sequence(&state, OPEN_OWNER, &id)
+        .await?
+        .map(axum::Json)
+        .ok_or_else(|| ApiError::not_found("sequence", &id))
+}
+
+/// Delete a sequence (refused while a queued or running job uses it).
+#[utoipa::path(
+    delete,
+    path = "/v1/sequences/{id}",
+    tag = "sequences",
+    params(("id" = String, Path, description = "Sequence id")),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 404, description = "No such sequence", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "A queued or running job uses it", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn delete_sequence(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let mut tx = state.db.begin_immediate().await?;
+    let exists: Option<i64> =
+        sqlx::query_scalar("SELECT seq FROM sequences WHERE id = ? AND owner = ?")
+            .bind(&id)
+            .bind(OPEN_OWNER)
+            .fetch_optional(&mut *tx)
+            .await?;
+    if exists.is_none() {
+        return Err(ApiError::not_found("sequence", &id));
+    }
+    let busy: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM jobs WHERE sequence_id = ? AND status IN ('queued', 'running')",
+    )
+    .bind(&id)
+    .fetch_one(&mut *tx)
+    .await?;
+    if busy > 0 {
+        return Err(ApiError::conflict(format!(
+            "sequence `{id}` is used by {busy} queued or running job(s); cancel them or wait"
+        )));
+    }
+    let uploads: Vec<String> = sqlx::query_scalar(
+        "SELECT upload_id FROM frames WHERE sequence_id = ?1 \
+         UNION SELECT upload_id FROM sequences WHERE id = ?1 AND upload_id IS NOT NULL",
+    )
+    .bind(&id)
+    .fetch_all(&mut *tx)
+    .await?;
+    sqlx::query("DELETE FROM frames WHERE sequence_id = ?")
+        .bind(&id)
+        .execute(&mut *tx)
+        .await?;
+    sqlx::query("DELETE FROM sequences WHERE id = ?")
+        .bind(&id)
+        .execute(&mut *tx)
+        .await?;
+    for u in uploads {
+        sqlx::query("DELETE FROM uploads WHERE id = ?")
+            .bind(&u)
+            .execute(&mut *tx)
+            .await?;
+    }
+    tx.commit().await?;
+    Ok(StatusCode::NO_CONTENT.into_response())
+}

@@ -1,0 +1,223 @@
+//! # The service: HTTP API, SQLite store, durable job queue and worker pool
+//!
+//! `rigidity serve` (and plain `rigidity`): clients upload a reference mesh and a capture
+//! sequence, submit a job, watch it progress and fetch transforms, weights and a skinned
+//! GLB. The API (v1) is described by the OpenAPI document the code generates
+//! ([`openapi::spec`], served at `/openapi.json`, committed as `openapi/openapi.json`).
+//!
+//! - [`config`] — flags, environment variables and the [`Config`] of a server.
+//! - [`db`] — SQLite in WAL mode: pools, migrations, the f32/u32 blob formats.
+//! - [`problem`] — RFC 9457 problem+json errors, for every 4xx and 5xx.
+//! - [`api`] — the routes: meshes, sequences, jobs, health, metrics.
+//! - [`worker`] — the queue: lease-based claims, heartbeats, the solver on a rayon pool.
+//! - [`metrics`] — the Prometheus text at `/metrics`.
+//!
+//! One server process per database file: at start every job left `running` is released
+//! for an immediate new claim, since the process that held it is gone.
+
+pub mod api;
+pub mod config;
+pub mod db;
+pub mod metrics;
+pub mod openapi;
+pub mod problem;
+pub mod worker;
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+use tokio::sync::{Notify, watch};
+use tokio::task::JoinHandle;
+
+pub use config::{Config, ServeArgs};
+
+use db::Db;
+use metrics::Metrics;
+
+/// What handlers and workers share.
+#[derive(Debug, Clone)]
+pub struct AppState(Arc<Shared>);
+
+/// The shared parts of a running server.
+#[derive(Debug)]
+pub struct Shared {
+    /// The store.
+    pub db: Db,
+    /// The configuration it was started with.
+    pub config: Config,
+    /// In-memory counters.
+    pub metrics: Metrics,
+    /// Woken when a job is queued.
+    pub wake: Notify,
+    /// Cancellation flags of the jobs this process is running, by job id.
+    pub running: Mutex<HashMap<String, Arc<AtomicBool>>>,
+    /// Becomes `true` when the server shuts down.
+    pub shutdown: watch::Receiver<bool>,
+}
+
+impl std::ops::Deref for AppState {
+    type Target = Shared;
+    fn deref(&self) -> &Shared {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// Sets the cancellation flag of a job this process is running, if it is.
+    pub fn signal_cancel(&self, job_id: &str) {
+        if let Ok(map) = self.running.lock() {
+            if let Some(flag) = map.get(job_id) {
+                flag.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+/// A server started by [`start`].
+#[derive(Debug)]
+pub struct RunningServer {
+    /// The address it listens on.
+    pub addr: SocketAddr,
+    state: AppState,
+    stop: watch::Sender<bool>,
+    server: JoinHandle<std::io::Result<()>>,
+    workers: Vec<JoinHandle<()>>,
+}
+
+impl RunningServer {
+    /// `http://ADDR`.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// The shared state (store, counters), for tests and tools.
+    pub fn state(&self) -> &AppState {
+        &self.state
+    }
+
+    /// Stops accepting requests, lets in-flight ones finish, stops the workers (a running
+    /// job goes back to the queue) and closes the store.
+    ///
+    /// # Errors
+    /// When the listener failed.
+    pub async fn shutdown(self) -> anyhow::Result<()> {
+        let _ = self.stop.send(true);
+        let served = self.server.await;
+        for w in self.workers {
+            let _ = w.await;
+        }
+        self.state.db.close().await;
+        served.context("the HTTP server task")??;
+        Ok(())
+    }
+}
+
+/// Opens the store, applies the migrations, binds `config.bind` and starts the HTTP server
+/// and the workers on the current tokio runtime.
+///
+/// # Errors
+/// When the database cannot be opened or migrated, or the address cannot be bound.
+pub async fn start(config: Config) -> anyhow::Result<RunningServer> {
+    let db = Db::open(&config.database).await?;
+    let released = worker::release_orphans(&db).await?;
+    if released > 0 {
+        tracing::info!(
+            jobs = released,
+            "released jobs left running by a previous process"
+        );
+    }
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(config.threads)
+            .thread_name(|i| format!("rigidity-solver-{i}"))
+            .build()
+            .context("building the solver thread pool")?,
+    );
+    let listener = tokio::net::TcpListener::bind(config.bind)
+        .await
+        .with_context(|| format!("binding {}", config.bind))?;
+    let addr = listener.local_addr()?;
+    let (stop, shutdown) = watch::channel(false);
+    let state = AppState(Arc::new(Shared {
+        db,
+        metrics: Metrics::default(),
+        wake: Notify::new(),
+        running: Mutex::new(HashMap::new()),
+        shutdown: shutdown.clone(),
+        config,
+    }));
+    let workers = (0..state.config.workers)
+        .map(|i| tokio::spawn(worker::run(state.clone(), pool.clone(), i)))
+        .collect();
+    let app = api::router(state.clone());
+    let mut signal = shutdown;
+    let server = tokio::spawn(async move {
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async move {
+                let _ = signal.wait_for(|stop| *stop).await;
+            })
+            .await
+    });
+    tracing::info!(%addr, workers = state.config.workers, threads = state.config.threads, "serving");
+    Ok(RunningServer {
+        addr,
+        state,
+        stop,
+        server,
+        workers,
+    })
+}
+
+/// `rigidity serve`: logs to stderr, prints `listening on http://ADDR` on stdout, serves
+/// until SIGTERM or Ctrl-C, then shuts down gracefully.
+///
+/// # Errors
+/// Bad options, or a failure to start (see [`start`]).
+pub fn serve_blocking(args: ServeArgs) -> anyhow::Result<()> {
+    let config = Config::try_from(&args)?;
+    let filter = tracing_subscriber::EnvFilter::try_new(&args.log)
+        .with_context(|| format!("--log `{}`", args.log))?;
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("rigidity-http")
+        .build()
+        .context("building the tokio runtime")?;
+    runtime.block_on(async move {
+        let server = start(config).await?;
+        println!("listening on {}", server.url());
+        use std::io::Write;
+        let _ = std::io::stdout().flush();
+        shutdown_signal().await;
+        tracing::info!("shutting down");
+        server.shutdown().await
+    })
+}
+
+/// Resolves on Ctrl-C or, on Unix, SIGTERM.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = terminate => {},
+    }
+}

@@ -1,0 +1,595 @@
+//! The queue's workers: lease-based claims, heartbeats, and the solver on a rayon pool.
+//!
+//! A worker claims the oldest claimable job with one `UPDATE … RETURNING` that sets a
+//! lease (owner, expiry). While the solver runs on the dedicated rayon pool (through
+//! `spawn_blocking`, never on tokio's threads), the worker writes progress at most every
+//! `progress_interval` and renews the lease; every write names the lease owner, so a
+//! worker that lost its lease writes nothing more. A job whose lease expired is claimed
+//! again, up to `max_attempts` claims, then fails. Cancellation reaches the solver through
+//! its observer, checked every iteration.
+
+use std::panic::AssertUnwindSafe;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use axum::http::StatusCode;
+use rayon::ThreadPool;
+use sqlx::Row;
+use tokio::sync::watch;
+
+use super::AppState;
+use super::api::jobs::cancelled_problem;
+use super::db::{
+    Db, decode_points, encode_f32, encode_points, encode_vertex_ids, now_rfc3339, unix_now,
+};
+use super::problem::{ApiError, FieldError, Problem};
+use crate::geometry::Frame;
+use crate::io::result::ResultDocument;
+use crate::solver::{Control, Observer, Progress, SolverError, SolverParams, solve};
+
+/// Releases the leases of jobs left `running` by a process that is gone (one server per
+/// database file), so they are claimed again at once. Returns how many.
+///
+/// # Errors
+/// When the database cannot be written.
+pub async fn release_orphans(db: &Db) -> Result<u64, sqlx::Error> {
+    let r = sqlx::query(
+        "UPDATE jobs SET lease_owner = NULL, lease_expires_at = 0 WHERE status = 'running'",
+    )
+    .execute(&db.write)
+    .await?;
+    Ok(r.rows_affected())
+}
+
+/// A claimed job.
+#[derive(Debug)]
+struct Claim {
+    id: String,
+    mesh_id: String,
+    sequence_id: String,
+    frame_count: i64,
+    params: String,
+    attempt: i64,
+    run_id: i64,
+}
+
+/// The worker loop: claim, run, repeat, until shutdown.
+pub async fn run(state: AppState, pool: Arc<ThreadPool>, index: usize) {
+    let owner = format!("{}/{index}", uuid::Uuid::new_v4());
+    let mut shutdown = state.shutdown.clone();
+    loop {
+        let stopping = *shutdown.borrow();
+        if stopping {
+            break;
+        }
+        match claim(&state, &owner).await {
+            Ok(Some(job)) => execute(&state, &pool, &owner, job).await,
+            Ok(None) => {
+                tokio::select! {
+                    () = state.wake.notified() => {},
+                    () = tokio::time::sleep(state.config.poll_interval) => {},
+                    _ = shutdown.wait_for(|s| *s) => break,
+                }
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, worker = %owner, "claim failed; retrying");
+                tokio::time::sleep(state.config.poll_interval).await;
+            }
+        }
+    }
+    tracing::debug!(worker = %owner, "worker stopped");
+}
+
+fn problem_json(p: &Problem) -> String {
+    serde_json::to_string(p).unwrap_or_default()
+}
+
+/// Settles expired leases (cancelled, or out of attempts), then claims the oldest job.
+async fn claim(state: &AppState, owner: &str) -> Result<Option<Claim>, sqlx::Error> {
+    let now = unix_now();
+    let stamp = now_rfc3339();
+    let max = i64::from(state.config.max_attempts);
+    let mut tx = state.db.begin_immediate().await?;
+    sqlx::query(
+        "UPDATE jobs SET status = 'cancelled', error = ?, finished_at = ?, lease_owner = NULL \
+         WHERE status = 'running' AND lease_expires_at < ? AND cancel_requested = 1",
+    )
+    .bind(problem_json(&cancelled_problem()))
+    .bind(&stamp)
+    .bind(now)
+    .execute(&mut *tx)
+    .await?;
+    let abandoned = ApiError::new(
+        StatusCode::INTERNAL_SERVER_ERROR,
+        "abandoned",
+        format!(
+            "the job's worker stopped without finishing it {max} times (crash, kill or lost \
+             lease); it is not tried again"
+        ),
+    )
+    .problem;
+    sqlx::query(
+        "UPDATE jobs SET status = 'failed', error = ?, finished_at = ?, lease_owner = NULL \
+         WHERE status = 'running' AND lease_expires_at < ? AND attempts >= ?",
+    )
+    .bind(problem_json(&abandoned))
+    .bind(&stamp)
+    .bind(now)
+    .bind(max)
+    .execute(&mut *tx)
+    .await?;
+    let row = sqlx::query(
+        "UPDATE jobs SET status = 'running', attempts = attempts + 1, lease_owner = ?1, \
+             lease_expires_at = ?2, started_at = COALESCE(started_at, ?3), \
+             frames_done = 0, frames_total = 0, iteration = 0 \
+         WHERE id = (SELECT id FROM jobs \
+                     WHERE status = 'queued' OR (status = 'running' AND lease_expires_at < ?4) \
+                     ORDER BY seq LIMIT 1) \
+         RETURNING id, mesh_id, sequence_id, frame_count, params, attempts",
+    )
+    .bind(owner)
+    .bind(now + state.config.lease.as_secs_f64())
+    .bind(&stamp)
+    .bind(now)
+    .fetch_optional(&mut *tx)
+    .await?;
+    let Some(row) = row else {
+        tx.commit().await?;
+        return Ok(None);
+    };
+    let id: String = row.try_get("id")?;
+    let attempt: i64 = row.try_get("attempts")?;
+    let run_id: i64 = sqlx::query_scalar(
+        "INSERT INTO solver_runs (job_id, attempt, worker, started_at) VALUES (?, ?, ?, ?) \
+         RETURNING id",
+    )
+    .bind(&id)
+    .bind(attempt)
+    .bind(owner)
+    .bind(&stamp)
+    .fetch_one(&mut *tx)
+    .await?;
+    let claim = Claim {
+        id,
+        mesh_id: row.try_get("mesh_id")?,
+        sequence_id: row.try_get("sequence_id")?,
+        frame_count: row.try_get("frame_count")?,
+        params: row.try_get("params")?,
+        attempt,
+        run_id,
+    };
+    tx.commit().await?;
+    Ok(Some(claim))
+}
+
+/// What a run computed, ready to store.
+struct Computed {
+    summary: String,
+    glb: Vec<u8>,
+    frames: Vec<FrameBlobs>,
+}
+
+struct FrameBlobs {
+    index: i64,
+    time: f64,
+    vertices: Vec<u8>,
+    outlier_probability: Vec<u8>,
+    vertex_of_observation: Vec<u8>,
+}
+
+/// How a run ended.
+enum Outcome {
+    Succeeded(Computed),
+    Failed(Problem),
+    Cancelled,
+}
+
+/// Why the worker stopped the solver itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stop {
+    None,
+    LeaseLost,
+    Shutdown,
+}
+
+struct JobObserver {
+    progress: watch::Sender<Option<Progress>>,
+    cancel: Arc<AtomicBool>,
+}
+
+impl Observer for JobObserver {
+    fn on_iteration(&mut self, p: &Progress) -> Control {
+        self.progress.send_replace(Some(*p));
+        if self.cancel.load(Ordering::Relaxed) {
+            Control::Cancel
+        } else {
+            Control::Continue
+        }
+    }
+}
+
+async fn load_inputs(state: &AppState, job: &Claim) -> Result<(Vec<u8>, Vec<Frame>), Problem> {
+    let internal = |e: &dyn std::fmt::Display| ApiError::internal(e).problem;
+    let mesh: Option<Vec<u8>> = sqlx::query_scalar(
+        "SELECT u.bytes FROM meshes m JOIN uploads u ON u.id = m.upload_id WHERE m.id = ?",
+    )
+    .bind(&job.mesh_id)
+    .fetch_optional(&state.db.read)
+    .await
+    .map_err(|e| internal(&e))?;
+    let mesh = mesh.ok_or_else(|| {
+        ApiError::new(
+            StatusCode::CONFLICT,
+            "input-gone",
+            format!("mesh `{}` no longer exists", job.mesh_id),
+        )
+        .problem
+    })?;
+    let rows = sqlx::query(
+        "SELECT idx, time, points FROM frames WHERE sequence_id = ? AND idx < ? ORDER BY idx",
+    )
+    .bind(&job.sequence_id)
+    .bind(job.frame_count)
+    .fetch_all(&state.db.read)
+    .await
+    .map_err(|e| internal(&e))?;
+    if rows.len() as i64 != job.frame_count {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "input-gone",
+            format!(
+                "sequence `{}` holds {} of the job's {} frames",
+                job.sequence_id,
+                rows.len(),
+                job.frame_count
+            ),
+        )
+        .problem);
+    }
+    let mut frames = Vec::with_capacity(rows.len());
+    for r in &rows {
+        let idx: i64 = r.try_get("idx").map_err(|e| internal(&e))?;
+        let blob: Vec<u8> = r.try_get("points").map_err(|e| internal(&e))?;
+        let points = decode_points(&blob)
+            .ok_or_else(|| internal(&format!("corrupt points blob of frame {idx}")))?;
+        frames.push(Frame {
+            time: r.try_get("time").map_err(|e| internal(&e))?,
+            points,
+        });
+    }
+    Ok((mesh, frames))
+}
+
+fn solver_problem(e: &SolverError) -> Problem {
+    let (location, frame) = match e {
+        SolverError::InvalidParameter { field, .. } => (format!("params.{field}"), None),
+        SolverError::InvalidMesh(_) => ("mesh".to_string(), None),
+        SolverError::InvalidFrame { frame, .. } => (format!("frame {frame}"), Some(*frame)),
+        SolverError::NoFrames => ("sequence".to_string(), None),
+        SolverError::Cancelled { .. } => ("job".to_string(), None),
+    };
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "solver-error",
+        e.to_string(),
+    )
+    .with_errors(vec![FieldError {
+        location,
+        message: e.to_string(),
+        frame,
+    }])
+    .problem
+}
+
+/// Runs the solver and prepares everything to store (on the rayon pool).
+fn compute(
+    job_id: String,
+    mesh_bytes: &[u8],
+    frames: &[Frame],
+    params: &SolverParams,
+    limits: &crate::io::Limits,
+    observer: &mut JobObserver,
+) -> Outcome {
+    let mesh = match crate::io::mesh::read_mesh(mesh_bytes, limits) {
+        Ok(m) => m,
+        Err(e) => return Outcome::Failed(ApiError::input(&e).problem),
+    };
+    let out = match solve(&mesh, frames, params, observer) {
+        Ok(out) => out,
+        Err(SolverError::Cancelled { .. }) => return Outcome::Cancelled,
+        Err(e) => return Outcome::Failed(solver_problem(&e)),
+    };
+    let glb = crate::io::skinned::write_skinned_glb(&mesh, &out);
+    let summary = match serde_json::to_string(&ResultDocument::new(&out, Some(job_id))) {
+        Ok(s) => s,
+        Err(e) => return Outcome::Failed(ApiError::internal(&e).problem),
+    };
+    let frames = out
+        .frames
+        .iter()
+        .map(|f| FrameBlobs {
+            index: f.index as i64,
+            time: f.time,
+            vertices: encode_points(&f.deformed),
+            outlier_probability: encode_f32(&f.outlier_probability),
+            vertex_of_observation: encode_vertex_ids(&f.vertex_of_observation),
+        })
+        .collect();
+    Outcome::Succeeded(Computed {
+        summary,
+        glb,
+        frames,
+    })
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "non-string panic payload".into())
+}
+
+/// Runs one claimed job to its end and records the outcome (when the lease is still ours).
+async fn execute(state: &AppState, pool: &Arc<ThreadPool>, owner: &str, job: Claim) {
+    let started = Instant::now();
+    tracing::info!(job = %job.id, attempt = job.attempt, worker = %owner, "job started");
+    let cancel = Arc::new(AtomicBool::new(false));
+    if let Ok(mut map) = state.running.lock() {
+        map.insert(job.id.clone(), cancel.clone());
+    }
+    let (outcome, stop) = match load_inputs(state, &job).await {
+        Err(problem) => (Outcome::Failed(problem), Stop::None),
+        Ok((mesh, frames)) => match serde_json::from_str::<SolverParams>(&job.params) {
+            Err(e) => (Outcome::Failed(ApiError::internal(&e).problem), Stop::None),
+            Ok(params) => supervise(state, pool, owner, &job, mesh, frames, params, cancel).await,
+        },
+    };
+    if let Ok(mut map) = state.running.lock() {
+        map.remove(&job.id);
+    }
+    let label = match (&outcome, stop) {
+        (_, Stop::LeaseLost) => "lease_lost",
+        (Outcome::Succeeded(_), _) => "succeeded",
+        (_, Stop::Shutdown) => "interrupted",
+        (Outcome::Failed(_), _) => "failed",
+        (Outcome::Cancelled, _) => "cancelled",
+    };
+    let recorded = record(state, owner, &job, outcome, stop).await;
+    let label = match recorded {
+        Ok(true) => label,
+        Ok(false) => "lease_lost",
+        Err(e) => {
+            tracing::error!(job = %job.id, error = %e, "could not record the job's outcome");
+            "unrecorded"
+        }
+    };
+    let _ = sqlx::query("UPDATE solver_runs SET finished_at = ?, outcome = ? WHERE id = ?")
+        .bind(now_rfc3339())
+        .bind(label)
+        .bind(job.run_id)
+        .execute(&state.db.write)
+        .await;
+    let seconds = started.elapsed().as_secs_f64();
+    state.metrics.record_run(label, seconds);
+    tracing::info!(job = %job.id, outcome = label, seconds, "job finished");
+}
+
+/// Runs the solver on the pool; meanwhile writes progress, renews the lease and watches
+/// for cancellation, lease loss and shutdown.
+#[allow(clippy::too_many_arguments)]
+async fn supervise(
+    state: &AppState,
+    pool: &Arc<ThreadPool>,
+    owner: &str,
+    job: &Claim,
+    mesh: Vec<u8>,
+    frames: Vec<Frame>,
+    params: SolverParams,
+    cancel: Arc<AtomicBool>,
+) -> (Outcome, Stop) {
+    let (progress_tx, mut progress_rx) = watch::channel(None::<Progress>);
+    let mut observer = JobObserver {
+        progress: progress_tx,
+        cancel: cancel.clone(),
+    };
+    let pool = pool.clone();
+    let limits = state.config.limits;
+    let job_id = job.id.clone();
+    let mut handle = tokio::task::spawn_blocking(move || {
+        pool.install(|| {
+            std::panic::catch_unwind(AssertUnwindSafe(|| {
+                compute(job_id, &mesh, &frames, &params, &limits, &mut observer)
+            }))
+        })
+    });
+    let mut stop = Stop::None;
+    let mut shutdown = state.shutdown.clone();
+    let mut tick = tokio::time::interval(state.config.progress_interval);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let renew_every = state.config.lease / 3;
+    let mut last_write = Instant::now();
+    let result = loop {
+        tokio::select! {
+            r = &mut handle => break r,
+            _ = tick.tick() => {
+                let changed = progress_rx.has_changed().unwrap_or(false);
+                if !changed && last_write.elapsed() < renew_every {
+                    continue;
+                }
+                let p = *progress_rx.borrow_and_update();
+                match heartbeat(state, owner, &job.id, p).await {
+                    Ok(Some(cancel_requested)) => {
+                        last_write = Instant::now();
+                        if cancel_requested {
+                            cancel.store(true, Ordering::Relaxed);
+                        }
+                    }
+                    Ok(None) => {
+                        tracing::warn!(job = %job.id, "lease lost; stopping the solver");
+                        stop = Stop::LeaseLost;
+                        cancel.store(true, Ordering::Relaxed);
+                    }
+                    Err(e) => tracing::warn!(job = %job.id, error = %e, "heartbeat failed"),
+                }
+            }
+            () = async { let _ = shutdown.wait_for(|s| *s).await; }, if stop == Stop::None => {
+                stop = Stop::Shutdown;
+                cancel.store(true, Ordering::Relaxed);
+            }
+        }
+    };
+    let outcome = match result {
+        Ok(Ok(outcome)) => outcome,
+        Ok(Err(payload)) => {
+            tracing::error!(job = %job.id, panic = %panic_message(payload.as_ref()), "the solver panicked");
+            Outcome::Failed(
+                ApiError::new(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "internal",
+                    "the solver failed unexpectedly; the cause is in the server log",
+                )
+                .problem,
+            )
+        }
+        Err(e) => {
+            tracing::error!(job = %job.id, error = %e, "the solver task failed");
+            Outcome::Failed(
+                ApiError::new(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "internal",
+                    "the solver failed unexpectedly; the cause is in the server log",
+                )
+                .problem,
+            )
+        }
+    };
+    (outcome, stop)
+}
+
+/// Writes progress and renews the lease. `Some(cancel_requested)` while the lease is ours,
+/// `None` once it is not.
+async fn heartbeat(
+    state: &AppState,
+    owner: &str,
+    id: &str,
+    p: Option<Progress>,
+) -> Result<Option<bool>, sqlx::Error> {
+    let (done, total, iteration) = p.map_or((0, 0, 0), |p| {
+        (
+            p.frames_done as i64,
+            p.frames_total as i64,
+            p.iteration as i64,
+        )
+    });
+    let row: Option<i64> = sqlx::query_scalar(
+        "UPDATE jobs SET lease_expires_at = ?, frames_done = ?, frames_total = ?, iteration = ? \
+         WHERE id = ? AND lease_owner = ? AND status = 'running' RETURNING cancel_requested",
+    )
+    .bind(unix_now() + state.config.lease.as_secs_f64())
+    .bind(done)
+    .bind(total)
+    .bind(iteration)
+    .bind(id)
+    .bind(owner)
+    .fetch_optional(&state.db.write)
+    .await?;
+    Ok(row.map(|c| c != 0))
+}
+
+/// Stores the outcome in one transaction if the lease is still ours; `Ok(false)` if not.
+async fn record(
+    state: &AppState,
+    owner: &str,
+    job: &Claim,
+    outcome: Outcome,
+    stop: Stop,
+) -> Result<bool, sqlx::Error> {
+    if stop == Stop::LeaseLost {
+        return Ok(false);
+    }
+    let now = now_rfc3339();
+    let mut tx = state.db.begin_immediate().await?;
+    let owned = |sql: &'static str| sqlx::query(sql);
+    let updated = match (&outcome, stop) {
+        (Outcome::Succeeded(_), _) => {
+            owned(
+                "UPDATE jobs SET status = 'succeeded', finished_at = ?, lease_owner = NULL, \
+                 frames_done = frames_total, error = NULL \
+                 WHERE id = ? AND lease_owner = ? AND status = 'running'",
+            )
+            .bind(&now)
+            .bind(&job.id)
+            .bind(owner)
+            .execute(&mut *tx)
+            .await?
+        }
+        // A graceful stop: back to the queue; this claim does not count as an attempt.
+        (_, Stop::Shutdown) => {
+            owned(
+                "UPDATE jobs SET status = 'queued', lease_owner = NULL, lease_expires_at = NULL, \
+                 attempts = MAX(attempts - 1, 0) \
+                 WHERE id = ? AND lease_owner = ? AND status = 'running'",
+            )
+            .bind(&job.id)
+            .bind(owner)
+            .execute(&mut *tx)
+            .await?
+        }
+        (Outcome::Failed(problem), _) => {
+            owned(
+                "UPDATE jobs SET status = 'failed', finished_at = ?, lease_owner = NULL, error = ? \
+                 WHERE id = ? AND lease_owner = ? AND status = 'running'",
+            )
+            .bind(&now)
+            .bind(problem_json(problem))
+            .bind(&job.id)
+            .bind(owner)
+            .execute(&mut *tx)
+            .await?
+        }
+        (Outcome::Cancelled, _) => owned(
+            "UPDATE jobs SET status = 'cancelled', finished_at = ?, lease_owner = NULL, error = ? \
+                 WHERE id = ? AND lease_owner = ? AND status = 'running'",
+        )
+        .bind(&now)
+        .bind(problem_json(&cancelled_problem()))
+        .bind(&job.id)
+        .bind(owner)
+        .execute(&mut *tx)
+        .await?,
+    };
+    if updated.rows_affected() == 0 {
+        tx.rollback().await?;
+        return Ok(false);
+    }
+    if let Outcome::Succeeded(c) = &outcome {
+        sqlx::query("INSERT OR REPLACE INTO results (job_id, summary, glb) VALUES (?, ?, ?)")
+            .bind(&job.id)
+            .bind(&c.summary)
+            .bind(&c.glb)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query("DELETE FROM result_frames WHERE job_id = ?")
+            .bind(&job.id)
+            .execute(&mut *tx)
+            .await?;
+        for f in &c.frames {
+            sqlx::query(
+                "INSERT INTO result_frames (job_id, idx, time, vertices, outlier_probability, \
+                 vertex_of_observation) VALUES (?, ?, ?, ?, ?, ?)",
+            )
+            .bind(&job.id)
+            .bind(f.index)
+            .bind(f.time)
+            .bind(&f.vertices)
+            .bind(&f.outlier_probability)
+            .bind(&f.vertex_of_observation)
+            .execute(&mut *tx)
+            .await?;
+        }
+    }
+    tx.commit().await?;
+    Ok(true)
+}

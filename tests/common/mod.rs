@@ -1,0 +1,271 @@
+//! Shared helpers of the service tests: a real server on 127.0.0.1:0 with a temporary
+//! SQLite file, an HTTP client, the synthetic cylinder as uploads, and problem+json checks.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use reqwest::{Client, Response, StatusCode};
+use rigidity::geometry::Frame;
+use rigidity::io::frames::{Sequence, write_sequence_json};
+use rigidity::io::skinned::write_mesh_glb;
+use rigidity::service::{Config, RunningServer};
+use rigidity::synth::{SynthOptions, SynthSequence, cylinder};
+use serde_json::{Value, json};
+
+/// A server started in this process.
+pub struct TestServer {
+    pub server: RunningServer,
+    pub client: Client,
+    pub base: String,
+    pub db_path: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl TestServer {
+    /// Starts a server with 1 worker, 2 solver threads and `adjust` applied.
+    pub async fn start(adjust: impl FnOnce(&mut Config)) -> Self {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let db_path = dir.path().join("test.sqlite3");
+        let mut config = Config::new(&db_path);
+        config.workers = 1;
+        config.threads = 2;
+        config.progress_interval = Duration::from_millis(100);
+        config.poll_interval = Duration::from_millis(100);
+        adjust(&mut config);
+        let server = rigidity::service::start(config)
+            .await
+            .expect("server starts");
+        let base = server.url();
+        Self {
+            server,
+            client: Client::new(),
+            base,
+            db_path,
+            _dir: dir,
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    pub async fn get(&self, path: &str) -> Response {
+        self.client.get(self.url(path)).send().await.expect("GET")
+    }
+
+    pub async fn get_json(&self, path: &str) -> Value {
+        let r = self.get(path).await;
+        assert_eq!(r.status(), StatusCode::OK, "GET {path}");
+        r.json().await.expect("JSON body")
+    }
+
+    pub async fn post(&self, path: &str, content_type: &str, body: Vec<u8>) -> Response {
+        self.client
+            .post(self.url(path))
+            .header("content-type", content_type)
+            .body(body)
+            .send()
+            .await
+            .expect("POST")
+    }
+
+    pub async fn post_json(&self, path: &str, body: &Value) -> Response {
+        self.post(path, "application/json", body.to_string().into_bytes())
+            .await
+    }
+
+    pub async fn shutdown(self) {
+        self.server.shutdown().await.expect("clean shutdown");
+    }
+}
+
+/// A client-side view of any server (in-process or a child process).
+pub struct Api<'a> {
+    pub client: &'a Client,
+    pub base: &'a str,
+}
+
+/// The cylinder of the synthetic data set, its first `frames` frames.
+pub fn cylinder_data(frames: Option<usize>) -> SynthSequence {
+    let mut s = cylinder(&SynthOptions {
+        seed: 1,
+        ..SynthOptions::default()
+    });
+    if let Some(n) = frames {
+        s.frames.truncate(n);
+    }
+    s
+}
+
+/// The JSON sequence document of frames.
+pub fn sequence_json(name: &str, frames: &[Frame]) -> Vec<u8> {
+    write_sequence_json(&Sequence {
+        name: Some(name.to_string()),
+        frames: frames.to_vec(),
+    })
+}
+
+/// Uploads the cylinder mesh (GLB); returns its id.
+pub async fn upload_mesh(client: &Client, base: &str, data: &SynthSequence) -> String {
+    let r = client
+        .post(format!("{base}/v1/meshes?name=cylinder"))
+        .header("content-type", "model/gltf-binary")
+        .body(write_mesh_glb(&data.mesh))
+        .send()
+        .await
+        .expect("POST mesh");
+    let status = r.status();
+    let body: Value = r.json().await.expect("JSON");
+    assert_eq!(status, StatusCode::CREATED, "mesh upload: {body}");
+    body["id"].as_str().expect("id").to_string()
+}
+
+/// Uploads the frames as one JSON sequence; returns its id.
+pub async fn upload_sequence(client: &Client, base: &str, frames: &[Frame]) -> String {
+    let r = client
+        .post(format!("{base}/v1/sequences"))
+        .header("content-type", "application/json")
+        .body(sequence_json("cylinder", frames))
+        .send()
+        .await
+        .expect("POST sequence");
+    let status = r.status();
+    let body: Value = r.json().await.expect("JSON");
+    assert_eq!(status, StatusCode::CREATED, "sequence upload: {body}");
+    body["id"].as_str().expect("id").to_string()
+}
+
+/// Submits a job; returns its document.
+pub async fn submit(client: &Client, base: &str, mesh: &str, seq: &str, params: Value) -> Value {
+    let r = client
+        .post(format!("{base}/v1/jobs"))
+        .json(&json!({"mesh_id": mesh, "sequence_id": seq, "params": params}))
+        .send()
+        .await
+        .expect("POST job");
+    let status = r.status();
+    let body: Value = r.json().await.expect("JSON");
+    assert_eq!(status, StatusCode::ACCEPTED, "job submission: {body}");
+    body
+}
+
+/// Small, fast parameters for the cylinder.
+pub fn quick_params() -> Value {
+    json!({"clusters": 3, "window": 1, "max_iterations": 5, "seed": 1})
+}
+
+/// Parameters that keep the solver busy for many seconds (no convergence stop).
+pub fn slow_params() -> Value {
+    json!({"clusters": 3, "window": 3, "max_iterations": 100, "tolerance": 0.0, "seed": 1})
+}
+
+/// Polls a job until `done(job)` holds; panics after `timeout`.
+pub async fn wait_job(
+    client: &Client,
+    base: &str,
+    id: &str,
+    timeout: Duration,
+    done: impl Fn(&Value) -> bool,
+) -> Value {
+    let start = Instant::now();
+    loop {
+        let job: Value = client
+            .get(format!("{base}/v1/jobs/{id}"))
+            .send()
+            .await
+            .expect("GET job")
+            .json()
+            .await
+            .expect("JSON");
+        if done(&job) {
+            return job;
+        }
+        assert!(
+            start.elapsed() < timeout,
+            "job {id} did not reach the awaited state within {timeout:?}: {job}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Whether a job is in a final status.
+pub fn is_final(job: &Value) -> bool {
+    matches!(
+        job["status"].as_str(),
+        Some("succeeded" | "failed" | "cancelled")
+    )
+}
+
+/// Asserts an RFC 9457 answer of `status`; returns its body.
+pub async fn assert_problem(r: Response, status: u16) -> Value {
+    assert_eq!(r.status().as_u16(), status, "status of {}", r.url());
+    let ct = r
+        .headers()
+        .get("content-type")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or_default()
+        .to_string();
+    assert_eq!(ct, "application/problem+json", "content type");
+    let body: Value = r.json().await.expect("problem JSON");
+    assert_eq!(body["status"], status, "{body}");
+    for field in ["type", "title", "detail"] {
+        assert!(body[field].is_string(), "problem without `{field}`: {body}");
+    }
+    body
+}
+
+/// The `location` of every `errors` entry.
+pub fn error_locations(problem: &Value) -> Vec<String> {
+    problem["errors"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|e| e["location"].as_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Runs the Khronos validator on a GLB; panics with its report when it is not clean.
+pub fn assert_valid_glb(name: &str, bytes: &[u8]) {
+    let tool = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/gltf-validator");
+    assert!(
+        tool.join("node_modules/gltf-validator").is_dir(),
+        "the glTF validator is not installed: npm ci --prefix tools/gltf-validator"
+    );
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join(name);
+    std::fs::write(&path, bytes).expect("write GLB");
+    let out = std::process::Command::new("node")
+        .arg(tool.join("validate.mjs"))
+        .arg(&path)
+        .output()
+        .expect("run node");
+    assert!(
+        out.status.success(),
+        "the validator refused {name}:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Counts rows of `solver_runs` per job, read straight from the database file.
+pub async fn solver_runs_per_job(db_path: &Path) -> Vec<(String, i64)> {
+    use sqlx::sqlite::SqliteConnectOptions;
+    let pool = sqlx::SqlitePool::connect_with(
+        SqliteConnectOptions::new()
+            .filename(db_path)
+            .read_only(true),
+    )
+    .await
+    .expect("open the database");
+    let rows: Vec<(String, i64)> =
+        sqlx::query_as("SELECT job_id, COUNT(*) FROM solver_runs GROUP BY job_id ORDER BY job_id")
+            .fetch_all(&pool)
+            .await
+            .expect("read solver_runs");
+    pool.close().await;
+    rows
+}
