@@ -5,13 +5,13 @@
 
 use serde::Serialize;
 
-use crate::geometry::Real;
+use crate::geometry::{Mesh, Real, RigidTransform, Vec3};
 use crate::metrics::{
     PrecisionRecall, SurfaceDistance, adjusted_rand_index, part_purity, precision_recall,
     rms_distance,
 };
 use crate::solver::SolverOutput;
-use crate::synth::SynthSequence;
+use crate::synth::{GroundTruth, SynthSequence};
 
 /// A frame is a tracking failure when its soft error exceeds this fraction of the
 /// diagonal.
@@ -104,31 +104,66 @@ impl Evaluation {
     }
 }
 
+/// One solved frame, as the scoring needs it: borrowed from a [`SolverOutput`] or read
+/// back from the files `rigidity run` writes.
+#[derive(Debug, Clone, Copy)]
+pub struct SolvedFrame<'a> {
+    /// Index of the frame in the sequence.
+    pub index: usize,
+    /// One transform per part.
+    pub transforms: &'a [RigidTransform],
+    /// The β-blended reference vertices.
+    pub deformed: &'a [Vec3],
+    /// Per observation: the probability that it is an outlier.
+    pub outlier_probability: &'a [Real],
+    /// The solver's own RMS.
+    pub rms: Real,
+}
+
 /// Scores `output` against the truth of `sequence`.
 ///
 /// # Panics
 /// If `output` was not computed from `sequence` (vertex or frame counts differ).
 pub fn evaluate(sequence: &SynthSequence, output: &SolverOutput) -> Evaluation {
-    let truth = &sequence.truth;
-    let mesh = &sequence.mesh;
     assert_eq!(
         output.vertex_count,
-        mesh.vertices.len(),
+        sequence.mesh.vertices.len(),
         "output of another mesh"
     );
+    let frames = output.frames.iter().map(|f| SolvedFrame {
+        index: f.index,
+        transforms: &f.transforms,
+        deformed: &f.deformed,
+        outlier_probability: &f.outlier_probability,
+        rms: f.rms,
+    });
+    evaluate_frames(&sequence.mesh, &sequence.truth, &output.labels(), frames)
+}
+
+/// Scores solved frames and a segmentation (`labels`: the most likely part of each
+/// reference vertex) against `truth`; `reference` is the reference mesh.
+///
+/// # Panics
+/// If a frame index is not in the truth, or the vertex counts differ.
+pub fn evaluate_frames<'a>(
+    reference: &Mesh,
+    truth: &GroundTruth,
+    labels: &[usize],
+    frames: impl IntoIterator<Item = SolvedFrame<'a>>,
+) -> Evaluation {
+    let mesh = reference;
+    assert_eq!(labels.len(), mesh.vertices.len(), "labels of another mesh");
     let diag = mesh.bbox().diagonal();
-    let labels = output.labels();
     let mut all_pred = Vec::new();
     let mut all_true = Vec::new();
-    let frames = output
-        .frames
-        .iter()
+    let frames = frames
+        .into_iter()
         .map(|f| {
             let true_pos = &truth.positions[f.index];
             let hard: Vec<_> = mesh
                 .vertices
                 .iter()
-                .zip(&labels)
+                .zip(labels)
                 .map(|(x, l)| f.transforms[*l].apply(x))
                 .collect();
             let surface = SurfaceDistance::new(true_pos, &mesh.triangles);
@@ -138,17 +173,17 @@ pub fn evaluate(sequence: &SynthSequence, output: &SolverOutput) -> Evaluation {
             all_true.extend_from_slice(injected);
             FrameScore {
                 index: f.index,
-                soft: rms_distance(&f.deformed, true_pos) / diag,
+                soft: rms_distance(f.deformed, true_pos) / diag,
                 hard: rms_distance(&hard, true_pos) / diag,
-                surface: surface.rms(&f.deformed) / diag,
+                surface: surface.rms(f.deformed) / diag,
                 rms: f.rms / diag,
                 outliers: precision_recall(&predicted, injected),
             }
         })
         .collect();
     Evaluation {
-        ari: adjusted_rand_index(&labels, &truth.labels),
-        purity: part_purity(&labels, &truth.labels),
+        ari: adjusted_rand_index(labels, &truth.labels),
+        purity: part_purity(labels, &truth.labels),
         frames,
         outliers: precision_recall(&all_pred, &all_true),
     }

@@ -4,7 +4,14 @@
 //! rigidity evaluate cylinder --clusters 3 --window 3
 //! rigidity evaluate cylinder --noise 0.005 --outliers 0.2 --keep 0.6
 //! rigidity evaluate dancer --clusters 13 --window 2 --json out.json
+//! rigidity synth cylinder --out data/ && rigidity run --mesh data/mesh.glb \
+//!     --sequence data/sequence.json --clusters 3 --window 3 --out result/ \
+//!     && rigidity eval --result result/ --truth data/truth.json
+//! rigidity synth gltf --model Fox.glb --animation Run --out fox/
+//! rigidity serve --bind 127.0.0.1:8080 --database rigidity.sqlite3
 //! ```
+
+mod cli;
 
 use std::time::Instant;
 
@@ -20,14 +27,23 @@ use rigidity::synth::{SynthOptions, cylinder, dancer};
     about = "Learns the rigid parts of a moving object and tracks them"
 )]
 struct Cli {
+    /// Without a subcommand: `serve` with its defaults and environment variables.
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Solve a synthetic sequence and score the result against its ground truth.
     Evaluate(EvaluateArgs),
+    /// Write a capture session with known answers: mesh.glb, sequence.json, truth.json.
+    Synth(cli::synth::SynthArgs),
+    /// Solve a capture session from files: result.json, frames.json, skinned.glb.
+    Run(cli::run::RunArgs),
+    /// Score what `run` wrote against what `synth` wrote.
+    Eval(cli::eval::EvalArgs),
+    /// Run the HTTP service (also what plain `rigidity` does).
+    Serve(rigidity::service::ServeArgs),
 }
 
 /// Options of `rigidity evaluate` (solver defaults unless given).
@@ -105,7 +121,12 @@ struct EvaluateArgs {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
-        Command::Evaluate(a) => run_evaluate(&a),
+        Some(Command::Evaluate(a)) => run_evaluate(&a),
+        Some(Command::Synth(a)) => cli::synth::run(&a),
+        Some(Command::Run(a)) => cli::run::run(&a),
+        Some(Command::Eval(a)) => cli::eval::run(&a),
+        Some(Command::Serve(a)) => rigidity::service::serve_blocking(a),
+        None => rigidity::service::serve_blocking(rigidity::service::ServeArgs::from_env()),
     }
 }
 

@@ -252,7 +252,10 @@ fn real_models_export_valid_glbs_that_read_back() {
         let output = solved(&seq, clusters);
         let glb = write_skinned_glb(&seq.mesh, &output);
         let error = read_back_error(&glb, &output, seq.mesh.bbox().diagonal());
-        assert!(error <= 1e-4, "{name}: read-back error {error:.2e} of the diagonal");
+        assert!(
+            error <= 1e-4,
+            "{name}: read-back error {error:.2e} of the diagonal"
+        );
         files.push((name, glb));
     }
     assert_valid("real-models", &files);

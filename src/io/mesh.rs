@@ -159,6 +159,9 @@ fn scene_nodes(document: &Document) -> Result<Option<Vec<usize>>, InputError> {
     Ok(Some(order))
 }
 
+/// One use of a mesh: the node placing it (`None` without a scene) and its skin.
+type Use = (Option<usize>, Option<usize>);
+
 /// Gathers the scene's triangle primitives in the contract's order. With `skinning`, the
 /// joints and weights of skinned primitives are read too.
 pub(crate) fn gather(
@@ -167,8 +170,8 @@ pub(crate) fn gather(
     skinning: bool,
 ) -> Result<Geometry, InputError> {
     let document = &loaded.document;
-    // mesh index → the nodes using it, by node index (BTreeMap keeps both sorted).
-    let mut uses: BTreeMap<usize, Vec<(Option<usize>, Option<usize>)>> = BTreeMap::new();
+    // mesh index → its uses (node, skin), by node index (BTreeMap keeps both sorted).
+    let mut uses: BTreeMap<usize, Vec<Use>> = BTreeMap::new();
     match scene_nodes(document)? {
         Some(nodes) => {
             let mut nodes = nodes;

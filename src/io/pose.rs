@@ -129,7 +129,7 @@ impl SceneGraph {
                     }
                     let flat = accessor::read(&acc, &loaded.buffers, joints.len(), &loc)?;
                     flat.chunks_exact(16)
-                        .map(|c| Matrix4::from_column_slice(c))
+                        .map(Matrix4::from_column_slice)
                         .collect()
                 }
                 None => vec![Matrix4::identity(); joints.len()],

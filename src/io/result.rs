@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Real;
+use crate::geometry::{Real, RigidTransform};
 use crate::solver::{FrameResult, PartStatus, SolverOutput};
 
 /// The summary of a solver run: parts, weights β, and every frame's transforms.
@@ -100,7 +100,9 @@ impl ResultDocument {
                 .map(|p| PartDocument {
                     weight: p.weight,
                     mean: p.mean.into(),
-                    covariance: std::array::from_fn(|r| std::array::from_fn(|c| p.covariance[(r, c)])),
+                    covariance: std::array::from_fn(|r| {
+                        std::array::from_fn(|c| p.covariance[(r, c)])
+                    }),
                     sigma: p.sigma,
                     status: p.status,
                 })
@@ -146,6 +148,18 @@ impl FrameDocument {
             vertices: frame.deformed.iter().map(|&p| p.into()).collect(),
             outlier_probability: frame.outlier_probability.clone(),
             vertex_of_observation: frame.vertex_of_observation.clone(),
+        }
+    }
+}
+
+impl From<&TransformDocument> for RigidTransform {
+    fn from(t: &TransformDocument) -> Self {
+        let [x, y, z, w] = t.rotation;
+        Self {
+            rotation: nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                w, x, y, z,
+            )),
+            translation: t.translation.into(),
         }
     }
 }

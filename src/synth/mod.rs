@@ -122,6 +122,18 @@ pub struct SynthSequence {
     pub truth: GroundTruth,
 }
 
+/// What `rigidity synth` writes as `truth.json`: the reference mesh and the ground truth
+/// (the observations go to `sequence.json`, the mesh also to `mesh.glb`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TruthDocument {
+    /// Dataset name.
+    pub name: String,
+    /// The reference mesh (frame 0's true pose).
+    pub reference: Mesh,
+    /// The known answer.
+    pub truth: GroundTruth,
+}
+
 /// Turns one frame's true vertex positions into observations.
 ///
 /// `mesh_pose` are the posed vertex positions, `triangles` the mesh's triangles (used by
