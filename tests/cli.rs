@@ -1,0 +1,160 @@
+//! The offline command line, as the README uses it: `synth` → `run` → `eval` reproduces
+//! the solver's cylinder figures, and bad input fails with a clear message.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn rigidity(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rigidity"))
+        .args(args)
+        .output()
+        .expect("the rigidity binary runs")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rigidity-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = rigidity(args);
+    assert!(
+        o.status.success(),
+        "rigidity {args:?} failed:\n{}",
+        text(&o)
+    );
+    text(&o)
+}
+
+#[test]
+fn synth_run_eval_reproduces_the_cylinder() {
+    let dir = scratch("cylinder");
+    let (data, result) = (dir.join("data"), dir.join("result"));
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    ok(&["synth", "cylinder", "--out", &s(&data)]);
+    for f in ["mesh.glb", "sequence.json", "truth.json"] {
+        assert!(data.join(f).is_file(), "{f}");
+    }
+    ok(&[
+        "run",
+        "--mesh",
+        &s(&data.join("mesh.glb")),
+        "--sequence",
+        &s(&data.join("sequence.json")),
+        "--clusters",
+        "3",
+        "--window",
+        "3",
+        "--out",
+        &s(&result),
+    ]);
+    for f in ["result.json", "frames.json", "skinned.glb", "summary.txt"] {
+        assert!(result.join(f).is_file(), "{f}");
+    }
+    let report = ok(&[
+        "eval",
+        "--result",
+        &s(&result),
+        "--truth",
+        &s(&data.join("truth.json")),
+    ]);
+    // The solver issue's figures: ARI 1, hard 0.000 %, soft 0.058 % of the diagonal.
+    let last = report.lines().last().unwrap();
+    assert!(
+        last.starts_with("ARI 1.0000  max soft 0.058%  max hard 0.000%"),
+        "{last}"
+    );
+    // The committed example is exactly this synth output.
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cylinder");
+    for f in ["mesh.glb", "sequence.json", "truth.json"] {
+        assert_eq!(
+            std::fs::read(example.join(f)).unwrap(),
+            std::fs::read(data.join(f)).unwrap(),
+            "examples/cylinder/{f} is `rigidity synth cylinder` output"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn synth_gltf_poses_a_shared_model() {
+    let dir = scratch("fox");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/gltf-skinned/Fox.glb");
+    let out = ok(&[
+        "synth",
+        "gltf",
+        "--model",
+        model.to_str().unwrap(),
+        "--animation",
+        "Walk",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.contains("gltf:Walk: 1728 vertices, 576 triangles, 22 parts, 22 frames"),
+        "{out}"
+    );
+    let o = rigidity(&[
+        "synth",
+        "gltf",
+        "--model",
+        model.to_str().unwrap(),
+        "--animation",
+        "Dance",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("has no animation \"Dance\"; it has: Survey, Walk, Run"),
+        "{}",
+        text(&o)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_input_fails_with_a_message_naming_the_file_and_place() {
+    let dir = scratch("bad");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mesh = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cylinder/mesh.glb");
+    let bad = dir.join("sequence.json");
+    std::fs::write(
+        &bad,
+        br#"{"frames": [{"points": [[0, 0, 0]]}, {"points": []}]}"#,
+    )
+    .unwrap();
+    let o = rigidity(&[
+        "run",
+        "--mesh",
+        mesh.to_str().unwrap(),
+        "--sequence",
+        bad.to_str().unwrap(),
+        "--out",
+        dir.join("out").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(t.contains("sequence.json") && t.contains("frame 1"), "{t}");
+    let o = rigidity(&[
+        "run",
+        "--mesh",
+        bad.to_str().unwrap(),
+        "--sequence",
+        bad.to_str().unwrap(),
+        "--out",
+        dir.join("out").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("not a valid glTF"), "{}", text(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
