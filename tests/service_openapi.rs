@@ -49,6 +49,15 @@ fn every_operation_documents_its_errors() {
                     responses.contains_key("503"),
                     "{method} {path} does not document 503"
                 );
+                assert!(
+                    responses.contains_key("401"),
+                    "{method} {path} does not document 401"
+                );
+                assert_eq!(
+                    op["security"][0]["api_key"],
+                    serde_json::json!([]),
+                    "{method} {path} names no API key requirement"
+                );
             }
             if path.contains("{id}") {
                 assert!(responses.contains_key("404"), "{method} {path} lacks 404");

@@ -19,8 +19,27 @@ use crate::geometry::Vec3;
 /// The migrations under `migrations/`, embedded in the binary.
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
 
-/// How long a statement waits for SQLite's lock before `SQLITE_BUSY`.
+/// How long a statement waits for SQLite's lock before `SQLITE_BUSY` (default).
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// How a [`Db`] is opened.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DbOptions {
+    /// How long a statement waits for SQLite's lock before `SQLITE_BUSY` (then 503).
+    pub busy_timeout: Duration,
+    /// SQLite `max_page_count` of the write connection: a cap on the file's size, past
+    /// which writes fail with `SQLITE_FULL` (then 503) as on a full disk.
+    pub max_page_count: Option<u32>,
+}
+
+impl Default for DbOptions {
+    fn default() -> Self {
+        Self {
+            busy_timeout: BUSY_TIMEOUT,
+            max_page_count: None,
+        }
+    }
+}
 
 /// The two pools over one database file.
 #[derive(Debug, Clone)]
@@ -37,6 +56,14 @@ impl Db {
     /// # Errors
     /// When the file cannot be opened or a migration fails.
     pub async fn open(path: &Path) -> anyhow::Result<Self> {
+        Self::open_with(path, &DbOptions::default()).await
+    }
+
+    /// Opens (creating if missing) and migrates the database at `path` with `opts`.
+    ///
+    /// # Errors
+    /// When the file cannot be opened or a migration fails.
+    pub async fn open_with(path: &Path, opts: &DbOptions) -> anyhow::Result<Self> {
         let options = SqliteConnectOptions::new()
             .filename(path)
             .create_if_missing(true)
@@ -44,12 +71,19 @@ impl Db {
             // WAL + NORMAL: a killed process loses nothing committed; only a power cut may
             // lose the last transactions.
             .synchronous(SqliteSynchronous::Normal)
-            .busy_timeout(BUSY_TIMEOUT)
+            .busy_timeout(opts.busy_timeout)
             .foreign_keys(true);
+        // Writers queue for the one connection; past this wait a request is answered 503.
+        let acquire = (opts.busy_timeout * 2).max(Duration::from_secs(10));
+        let write_options = match opts.max_page_count {
+            Some(n) => options.clone().pragma("max_page_count", n.to_string()),
+            None => options.clone(),
+        };
         let write = SqlitePoolOptions::new()
             .max_connections(1)
-            .acquire_timeout(Duration::from_secs(10))
-            .connect_with(options.clone())
+            .acquire_timeout(acquire)
+            .before_acquire(|conn, _| Box::pin(discard_if_in_failed_transaction(conn)))
+            .connect_with(write_options)
             .await
             .with_context(|| format!("opening the database {}", path.display()))?;
         MIGRATOR
@@ -58,7 +92,7 @@ impl Db {
             .with_context(|| format!("migrating the database {}", path.display()))?;
         let read = SqlitePoolOptions::new()
             .max_connections(8)
-            .acquire_timeout(Duration::from_secs(10))
+            .acquire_timeout(acquire)
             .connect_with(options.read_only(true))
             .await
             .with_context(|| format!("opening the database {} for reading", path.display()))?;
@@ -90,6 +124,24 @@ impl Db {
         self.read.close().await;
         self.write.close().await;
     }
+}
+
+/// Whether a pooled write connection may be handed out: `false` (discard it, the pool opens
+/// a fresh one) when it is still inside a transaction. That happens after `SQLITE_FULL`:
+/// SQLite rolls the transaction back by itself, the `ROLLBACK` of the dropped
+/// `Transaction` then fails, and sqlx would count the connection inside a transaction
+/// forever ("begin at non-zero transaction depth" on every later write).
+async fn discard_if_in_failed_transaction(
+    conn: &mut sqlx::SqliteConnection,
+) -> Result<bool, sqlx::Error> {
+    use sqlx::Connection;
+    // Runs after every command queued before it, such as a dropped transaction's rollback.
+    conn.ping().await?;
+    if conn.is_in_transaction() {
+        tracing::warn!("discarding a write connection left inside a failed transaction");
+        return Ok(false);
+    }
+    Ok(true)
 }
 
 /// Seconds since the Unix epoch.

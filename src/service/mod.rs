@@ -5,6 +5,7 @@
 //! GLB. The API (v1) is described by the OpenAPI document the code generates
 //! ([`openapi::spec`], served at `/openapi.json`, committed as `openapi/openapi.json`).
 //!
+//! - [`auth`] — API keys: the `Authorization: Bearer` check and the owner of resources.
 //! - [`config`] — flags, environment variables and the [`Config`] of a server.
 //! - [`db`] — SQLite in WAL mode: pools, migrations, the f32/u32 blob formats.
 //! - [`problem`] — RFC 9457 problem+json errors, for every 4xx and 5xx.
@@ -16,6 +17,7 @@
 //! for an immediate new claim, since the process that held it is gone.
 
 pub mod api;
+pub mod auth;
 pub mod config;
 pub mod db;
 pub mod metrics;
@@ -121,7 +123,14 @@ impl RunningServer {
 /// # Errors
 /// When the database cannot be opened or migrated, or the address cannot be bound.
 pub async fn start(config: Config) -> anyhow::Result<RunningServer> {
-    let db = Db::open(&config.database).await?;
+    let db = Db::open_with(
+        &config.database,
+        &db::DbOptions {
+            busy_timeout: config.busy_timeout,
+            max_page_count: config.database_max_pages,
+        },
+    )
+    .await?;
     let released = worker::release_orphans(&db).await?;
     if released > 0 {
         tracing::info!(
@@ -162,6 +171,16 @@ pub async fn start(config: Config) -> anyhow::Result<RunningServer> {
             .await
     });
     tracing::info!(%addr, workers = state.config.workers, threads = state.config.threads, "serving");
+    if state.config.api_keys.is_enabled() {
+        let keys: Vec<&str> = state.config.api_keys.names().collect();
+        tracing::info!(keys = ?keys, "API keys required on /v1");
+    } else if !addr.ip().is_loopback() {
+        tracing::warn!(
+            %addr,
+            "no API keys configured (--api-keys-file, RIGIDITY_API_KEYS): the service is open \
+             to anyone who can reach this non-loopback address"
+        );
+    }
     Ok(RunningServer {
         addr,
         state,
@@ -177,13 +196,13 @@ pub async fn start(config: Config) -> anyhow::Result<RunningServer> {
 /// # Errors
 /// Bad options, or a failure to start (see [`start`]).
 pub fn serve_blocking(args: ServeArgs) -> anyhow::Result<()> {
-    let config = Config::try_from(&args)?;
     let filter = tracing_subscriber::EnvFilter::try_new(&args.log)
         .with_context(|| format!("--log `{}`", args.log))?;
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .try_init();
+    let config = Config::try_from(&args)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("rigidity-http")

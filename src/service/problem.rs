@@ -5,7 +5,7 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::io::InputError;
+use crate::io::{InputError, Limits};
 
 /// The media type of every error body.
 pub const PROBLEM_JSON: &str = "application/problem+json";
@@ -25,6 +25,12 @@ pub struct Problem {
     /// For validation problems: each offending field, frame or accessor.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub errors: Vec<FieldError>,
+    /// For a refusal by a configured cap: its name (`max_points_per_frame`, `max_mesh_bytes`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub limit: Option<String>,
+    /// For a refusal by a configured cap: its value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub value: Option<u64>,
 }
 
 /// One validation error: where and what.
@@ -56,8 +62,8 @@ impl From<&InputError> for FieldError {
 /// An error answer: a problem object and, for 503, a `Retry-After`.
 #[derive(Debug, Clone)]
 pub struct ApiError {
-    /// The body.
-    pub problem: Problem,
+    /// The body (boxed: handlers return `Result<_, ApiError>` everywhere).
+    pub problem: Box<Problem>,
     /// Seconds for `Retry-After`.
     pub retry_after: Option<u32>,
 }
@@ -69,15 +75,22 @@ impl ApiError {
     /// A problem of `status` with a kind slug, title and detail.
     pub fn new(status: StatusCode, kind: &str, detail: impl Into<String>) -> Self {
         Self {
-            problem: Problem {
+            problem: Box::new(Problem {
                 kind: format!("urn:rigidity:problem:{kind}"),
                 title: status.canonical_reason().unwrap_or("Error").to_string(),
                 status: status.as_u16(),
                 detail: detail.into(),
                 errors: Vec::new(),
-            },
+                limit: None,
+                value: None,
+            }),
             retry_after: None,
         }
+    }
+
+    /// The problem object alone.
+    pub fn into_problem(self) -> Problem {
+        *self.problem
     }
 
     /// Adds validation errors.
@@ -141,10 +154,64 @@ impl ApiError {
         .with_errors(vec![FieldError::from(e)])
     }
 
+    /// Names the configured cap that refused the request (`limit`, `value` members).
+    pub fn with_limit(mut self, limit: &str, value: usize) -> Self {
+        self.problem.limit = Some(limit.to_string());
+        self.problem.value = Some(value as u64);
+        self
+    }
+
+    /// 413: the body is over the route's limit `limit` of `value` bytes.
+    pub fn body_too_large(limit: &str, value: usize, length: Option<&str>) -> Self {
+        Self::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "payload-too-large",
+            format!(
+                "the request body{} is over the limit {limit} of {value} bytes",
+                length.map_or(String::new(), |l| format!(" ({l} bytes)"))
+            ),
+        )
+        .with_limit(limit, value)
+    }
+
+    /// 422: `location` is over the configured cap `limit` of `value`.
+    pub fn over_limit(location: &str, limit: &str, value: usize, message: String) -> Self {
+        Self::invalid(location, message).with_limit(limit, value)
+    }
+
+    /// 429: too many requests of this kind now; retry after `seconds`.
+    pub fn too_many(limit: &str, value: usize, detail: String, seconds: u32) -> Self {
+        let mut e = Self::new(StatusCode::TOO_MANY_REQUESTS, "too-many-requests", detail)
+            .with_limit(limit, value);
+        e.retry_after = Some(seconds);
+        e
+    }
+
+    /// 422: invalid input from an I/O reader; when a reader cap of `limits` refused it,
+    /// the problem names that cap (`limit`, `value`).
+    pub fn input_within(e: &InputError, limits: &Limits) -> Self {
+        let err = Self::input(e);
+        match reader_cap(&e.message, limits) {
+            Some((name, value)) => err.with_limit(name, value),
+            None => err,
+        }
+    }
+
     /// 503: try again later.
     pub fn unavailable(detail: impl Into<String>) -> Self {
         let mut e = Self::new(StatusCode::SERVICE_UNAVAILABLE, "unavailable", detail);
         e.retry_after = Some(1);
+        e
+    }
+
+    /// 503: the store is full (disk, or the configured `--database-max-pages`).
+    pub fn storage_full() -> Self {
+        let mut e = Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "storage-full",
+            "the store is full; nothing of this request was kept; retry later",
+        );
+        e.retry_after = Some(STORAGE_FULL_RETRY_SECONDS);
         e
     }
 
@@ -159,25 +226,67 @@ impl ApiError {
     }
 }
 
-/// SQLite result codes (primary) that mean "try again": SQLITE_BUSY, SQLITE_LOCKED.
-fn is_busy(e: &sqlx::Error) -> bool {
+/// The reader cap an I/O refusal message names, if any (the readers word each one
+/// distinctly: "… the limit is N points per frame", "more than N frames, the limit", "the
+/// mesh would have N vertices, more than the limit of M").
+fn reader_cap(message: &str, limits: &Limits) -> Option<(&'static str, usize)> {
+    if !message.contains("limit") {
+        return None;
+    }
+    if message.contains("points per frame") {
+        Some(("max_points_per_frame", limits.max_points_per_frame))
+    } else if message.contains("frames, the limit") {
+        Some(("max_frames", limits.max_frames))
+    } else if message.contains("vertices, more than the limit") {
+        Some(("max_vertices", limits.max_vertices))
+    } else {
+        None
+    }
+}
+
+/// `Retry-After` of a 503 for a full store, in seconds.
+pub const STORAGE_FULL_RETRY_SECONDS: u32 = 30;
+
+/// A database failure that is worth retrying later.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transient {
+    /// SQLITE_BUSY or SQLITE_LOCKED (another writer holds the lock), or no connection
+    /// became free in time.
+    Busy,
+    /// SQLITE_FULL: the disk, or the configured page cap, is full.
+    Full,
+}
+
+/// Whether `e` is a [`Transient`] failure, and which (SQLite primary result codes 5, 6, 13).
+pub fn transient(e: &sqlx::Error) -> Option<Transient> {
     match e {
-        sqlx::Error::PoolTimedOut => true,
-        sqlx::Error::Database(d) => d
-            .code()
-            .and_then(|c| c.parse::<i64>().ok())
-            .is_some_and(|c| matches!(c & 0xff, 5 | 6)),
-        _ => false,
+        sqlx::Error::PoolTimedOut => Some(Transient::Busy),
+        sqlx::Error::Database(d) => {
+            let code = d.code().and_then(|c| c.parse::<i64>().ok())?;
+            match code & 0xff {
+                5 | 6 => Some(Transient::Busy),
+                13 => Some(Transient::Full),
+                _ => None,
+            }
+        }
+        _ => None,
     }
 }
 
 impl From<sqlx::Error> for ApiError {
     fn from(e: sqlx::Error) -> Self {
-        if is_busy(&e) {
-            tracing::warn!(error = %e, "database busy");
-            Self::unavailable("the database is busy; retry shortly")
-        } else {
-            Self::internal(&e)
+        match transient(&e) {
+            Some(Transient::Busy) => {
+                tracing::warn!(error = %e, "database busy");
+                Self::unavailable(
+                    "the database is busy; nothing of this request was kept; retry shortly",
+                )
+            }
+            Some(Transient::Full) => {
+                tracing::error!(error = %e, "database full");
+                Self::storage_full()
+            }
+            None => Self::internal(&e),
         }
     }
 }
@@ -212,9 +321,11 @@ pub(crate) fn kind_of(status: StatusCode) -> &'static str {
         400 => "bad-request",
         404 => "not-found",
         405 => "method-not-allowed",
+        401 => "unauthorized",
         413 => "payload-too-large",
         415 => "unsupported-media-type",
         422 => "invalid",
+        429 => "too-many-requests",
         503 => "unavailable",
         s if s >= 500 => "internal",
         _ => "client-error",

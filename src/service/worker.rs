@@ -6,7 +6,9 @@
 //! `progress_interval` and renews the lease; every write names the lease owner, so a
 //! worker that lost its lease writes nothing more. A job whose lease expired is claimed
 //! again, up to `max_attempts` claims, then fails. Cancellation reaches the solver through
-//! its observer, checked every iteration.
+//! its observer, checked every iteration; so does the wall-clock limit of a run
+//! (`--job-timeout-seconds`): a run over it is stopped at its next iteration and the job
+//! fails with a problem that names the limit, which frees the worker.
 
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
@@ -108,7 +110,7 @@ async fn claim(state: &AppState, owner: &str) -> Result<Option<Claim>, sqlx::Err
              lease); it is not tried again"
         ),
     )
-    .problem;
+    .into_problem();
     sqlx::query(
         "UPDATE jobs SET status = 'failed', error = ?, finished_at = ?, lease_owner = NULL \
          WHERE status = 'running' AND lease_expires_at < ? AND attempts >= ?",
@@ -191,6 +193,19 @@ enum Stop {
     None,
     LeaseLost,
     Shutdown,
+    Timeout,
+}
+
+/// The problem of a job stopped by the wall-clock limit.
+pub fn timeout_problem(limit: std::time::Duration) -> Problem {
+    let secs = limit.as_secs_f64();
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "job-timeout",
+        format!("job exceeded the wall-clock limit of {secs} s (job_timeout_seconds)"),
+    )
+    .with_limit("job_timeout_seconds", limit.as_secs() as usize)
+    .into_problem()
 }
 
 struct JobObserver {
@@ -210,7 +225,7 @@ impl Observer for JobObserver {
 }
 
 async fn load_inputs(state: &AppState, job: &Claim) -> Result<(Vec<u8>, Vec<Frame>), Problem> {
-    let internal = |e: &dyn std::fmt::Display| ApiError::internal(e).problem;
+    let internal = |e: &dyn std::fmt::Display| ApiError::internal(e).into_problem();
     let mesh: Option<Vec<u8>> = sqlx::query_scalar(
         "SELECT u.bytes FROM meshes m JOIN uploads u ON u.id = m.upload_id WHERE m.id = ?",
     )
@@ -224,7 +239,7 @@ async fn load_inputs(state: &AppState, job: &Claim) -> Result<(Vec<u8>, Vec<Fram
             "input-gone",
             format!("mesh `{}` no longer exists", job.mesh_id),
         )
-        .problem
+        .into_problem()
     })?;
     let rows = sqlx::query(
         "SELECT idx, time, points FROM frames WHERE sequence_id = ? AND idx < ? ORDER BY idx",
@@ -245,7 +260,7 @@ async fn load_inputs(state: &AppState, job: &Claim) -> Result<(Vec<u8>, Vec<Fram
                 job.frame_count
             ),
         )
-        .problem);
+        .into_problem());
     }
     let mut frames = Vec::with_capacity(rows.len());
     for r in &rows {
@@ -279,7 +294,7 @@ fn solver_problem(e: &SolverError) -> Problem {
         message: e.to_string(),
         frame,
     }])
-    .problem
+    .into_problem()
 }
 
 /// Runs the solver and prepares everything to store (on the rayon pool).
@@ -293,7 +308,7 @@ fn compute(
 ) -> Outcome {
     let mesh = match crate::io::mesh::read_mesh(mesh_bytes, limits) {
         Ok(m) => m,
-        Err(e) => return Outcome::Failed(ApiError::input(&e).problem),
+        Err(e) => return Outcome::Failed(ApiError::input(&e).into_problem()),
     };
     let out = match solve(&mesh, frames, params, observer) {
         Ok(out) => out,
@@ -303,7 +318,7 @@ fn compute(
     let glb = crate::io::skinned::write_skinned_glb(&mesh, &out);
     let summary = match serde_json::to_string(&ResultDocument::new(&out, Some(job_id))) {
         Ok(s) => s,
-        Err(e) => return Outcome::Failed(ApiError::internal(&e).problem),
+        Err(e) => return Outcome::Failed(ApiError::internal(&e).into_problem()),
     };
     let frames = out
         .frames
@@ -342,7 +357,10 @@ async fn execute(state: &AppState, pool: &Arc<ThreadPool>, owner: &str, job: Cla
     let (outcome, stop) = match load_inputs(state, &job).await {
         Err(problem) => (Outcome::Failed(problem), Stop::None),
         Ok((mesh, frames)) => match serde_json::from_str::<SolverParams>(&job.params) {
-            Err(e) => (Outcome::Failed(ApiError::internal(&e).problem), Stop::None),
+            Err(e) => (
+                Outcome::Failed(ApiError::internal(&e).into_problem()),
+                Stop::None,
+            ),
             Ok(params) => supervise(state, pool, owner, &job, mesh, frames, params, cancel).await,
         },
     };
@@ -353,6 +371,7 @@ async fn execute(state: &AppState, pool: &Arc<ThreadPool>, owner: &str, job: Cla
         (_, Stop::LeaseLost) => "lease_lost",
         (Outcome::Succeeded(_), _) => "succeeded",
         (_, Stop::Shutdown) => "interrupted",
+        (Outcome::Failed(_), Stop::Timeout) => "timed_out",
         (Outcome::Failed(_), _) => "failed",
         (Outcome::Cancelled, _) => "cancelled",
     };
@@ -410,9 +429,15 @@ async fn supervise(
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let renew_every = state.config.lease / 3;
     let mut last_write = Instant::now();
+    let deadline = tokio::time::Instant::now() + state.config.job_timeout;
     let result = loop {
         tokio::select! {
             r = &mut handle => break r,
+            () = tokio::time::sleep_until(deadline), if stop == Stop::None => {
+                tracing::warn!(job = %job.id, limit = ?state.config.job_timeout, "job over its wall-clock limit; stopping the solver");
+                stop = Stop::Timeout;
+                cancel.store(true, Ordering::Relaxed);
+            }
             _ = tick.tick() => {
                 let changed = progress_rx.has_changed().unwrap_or(false);
                 if !changed && last_write.elapsed() < renew_every {
@@ -450,7 +475,7 @@ async fn supervise(
                     "internal",
                     "the solver failed unexpectedly; the cause is in the server log",
                 )
-                .problem,
+                .into_problem(),
             )
         }
         Err(e) => {
@@ -461,10 +486,16 @@ async fn supervise(
                     "internal",
                     "the solver failed unexpectedly; the cause is in the server log",
                 )
-                .problem,
+                .into_problem(),
             )
         }
     };
+    if stop == Stop::Timeout && !matches!(outcome, Outcome::Succeeded(_)) {
+        return (
+            Outcome::Failed(timeout_problem(state.config.job_timeout)),
+            stop,
+        );
+    }
     (outcome, stop)
 }
 

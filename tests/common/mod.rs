@@ -81,6 +81,29 @@ impl TestServer {
     }
 }
 
+/// A client that sends `Authorization: Bearer <secret>` with every request.
+pub fn client_with_key(secret: &str) -> Client {
+    let mut headers = reqwest::header::HeaderMap::new();
+    let value = reqwest::header::HeaderValue::from_str(&format!("Bearer {secret}"))
+        .expect("a header-safe secret");
+    headers.insert(reqwest::header::AUTHORIZATION, value);
+    Client::builder()
+        .default_headers(headers)
+        .build()
+        .expect("HTTP client")
+}
+
+/// Two API keys for the access-control tests: `(name, secret)`.
+pub const ALICE: (&str, &str) = ("alice", "alice-secret-0123456789");
+/// The second key.
+pub const BOB: (&str, &str) = ("bob", "bob-secret-9876543210abc");
+
+/// Configures the keys [`ALICE`] and [`BOB`].
+pub fn with_two_keys(c: &mut Config) {
+    c.api_keys.add(ALICE.0, ALICE.1).expect("key alice");
+    c.api_keys.add(BOB.0, BOB.1).expect("key bob");
+}
+
 /// A client-side view of any server (in-process or a child process).
 pub struct Api<'a> {
     pub client: &'a Client,

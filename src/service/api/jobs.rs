@@ -4,7 +4,7 @@ use std::collections::VecDeque;
 use std::convert::Infallible;
 use std::time::Duration;
 
-use axum::extract::{Path, Query, State};
+use axum::extract::{Path, Query, Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -13,11 +13,13 @@ use sqlx::Row;
 use sqlx::sqlite::SqliteRow;
 use utoipa::{IntoParams, ToSchema};
 
-use super::meshes::{OPEN_OWNER, find_mesh};
+use super::meshes::find_mesh;
 use super::sequences::find_sequence;
-use super::{Page, RawBody, binary, created, json_body, page_of};
+use super::{BodyRoute, Page, binary, created, json_body, page_of, read_body};
 use crate::io::result::FrameDocument;
 use crate::service::AppState;
+use crate::service::auth::Owner;
+use crate::service::config::JobLimits;
 use crate::service::db::{decode_f32, decode_points, decode_vertex_ids, now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, Problem};
 use crate::solver::{SolverError, SolverParams};
@@ -275,8 +277,8 @@ pub async fn find_job(state: &AppState, owner: &str, id: &str) -> ApiResult<Opti
     Ok(row.as_ref().map(job_of).transpose()?)
 }
 
-async fn job_or_404(state: &AppState, id: &str) -> ApiResult<JobDoc> {
-    find_job(state, OPEN_OWNER, id)
+async fn job_or_404(state: &AppState, owner: &Owner, id: &str) -> ApiResult<JobDoc> {
+    find_job(state, owner.as_str(), id)
         .await?
         .ok_or_else(|| ApiError::not_found("job", id))
 }
@@ -301,6 +303,48 @@ fn idempotency_key(headers: &HeaderMap) -> ApiResult<Option<String>> {
     Ok(Some(key.to_string()))
 }
 
+/// `Retry-After` of a 429 for a full queue, in seconds.
+const QUEUE_FULL_RETRY_SECONDS: u32 = 10;
+
+/// Requires the body and its `params` to be JSON objects: serde would otherwise take an
+/// array positionally (`["mesh", "sequence"]`, `"params": [3]`).
+fn check_job_shape(body: &[u8]) -> ApiResult<()> {
+    let value: serde_json::Value = serde_json::from_slice(body)
+        .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
+    let Some(object) = value.as_object() else {
+        return Err(ApiError::invalid("body", "must be a JSON object"));
+    };
+    match object.get("params") {
+        None | Some(serde_json::Value::Null | serde_json::Value::Object(_)) => Ok(()),
+        Some(_) => Err(ApiError::invalid("params", "must be a JSON object")),
+    }
+}
+
+/// Refuses parameters over the configured caps (before the solver's own validation).
+fn check_param_caps(p: &SolverParams, caps: &JobLimits) -> ApiResult<()> {
+    let checks = [
+        ("clusters", "max_clusters", p.clusters, caps.max_clusters),
+        (
+            "max_iterations",
+            "max_iterations",
+            p.max_iterations,
+            caps.max_iterations,
+        ),
+        ("window", "max_window", p.window, caps.max_window),
+    ];
+    for (field, limit, value, max) in checks {
+        if value > max {
+            return Err(ApiError::over_limit(
+                &format!("params.{field}"),
+                limit,
+                max,
+                format!("{value} is over this server's limit of {max}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Submit a job.
 #[utoipa::path(
     post,
@@ -313,27 +357,42 @@ fn idempotency_key(headers: &HeaderMap) -> ApiResult<Option<String>> {
         (status = 202, description = "Queued (or the job an earlier submission with this Idempotency-Key made)",
          body = JobDoc, headers(("Location" = String, description = "The job's URL"))),
         (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the upload limit", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the route's limit (`limit`: `max_job_bytes`)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Unknown mesh or sequence, invalid parameter, or an Idempotency-Key reused with another body; `errors` names the field",
+        (status = 422, description = "Unknown mesh or sequence (another key's counts as unknown), invalid parameter or one over a cap (`limit`: `max_clusters`, `max_iterations`, `max_window`), or an Idempotency-Key reused with another body; `errors` names the field",
          body = Problem, content_type = "application/problem+json"),
+        (status = 429, description = "The key has `max_queued_jobs_per_key` jobs queued already; retry after `Retry-After` seconds",
+         body = Problem, content_type = "application/problem+json",
+         headers(("Retry-After" = u32, description = "Seconds to wait"))),
         (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn create_job(
     State(state): State<AppState>,
-    headers: HeaderMap,
-    RawBody(body): RawBody,
+    owner: Owner,
+    request: Request,
 ) -> ApiResult<Response> {
+    let ct = super::content_type(request.headers());
+    if !super::is_json(ct.as_deref()) {
+        return Err(ApiError::unsupported_media_type(
+            ct.as_deref(),
+            &["application/json"],
+        ));
+    }
+    let (head, body) = read_body(&state, BodyRoute::Job, request).await?;
+    let headers = head.headers;
+    super::check_json_syntax(&body)?;
+    check_job_shape(&body)?;
     let request: JobRequest = json_body(&headers, &body)?;
     let solver_params = request.params.clone().unwrap_or_default();
     let key = idempotency_key(&headers)?;
-    let mesh = find_mesh(&state, OPEN_OWNER, &request.mesh_id)
+    check_param_caps(&solver_params, &state.config.job_limits)?;
+    let mesh = find_mesh(&state, owner.as_str(), &request.mesh_id)
         .await?
         .ok_or_else(|| {
             ApiError::invalid("mesh_id", format!("no mesh with id `{}`", request.mesh_id))
         })?;
-    let sequence = find_sequence(&state, OPEN_OWNER, &request.sequence_id)
+    let sequence = find_sequence(&state, owner.as_str(), &request.sequence_id)
         .await?
         .ok_or_else(|| {
             ApiError::invalid(
@@ -363,7 +422,7 @@ pub async fn create_job(
         let existing: Option<(String, Option<String>)> = sqlx::query_as(
             "SELECT id, request_hash FROM jobs WHERE owner = ? AND idempotency_key = ?",
         )
-        .bind(OPEN_OWNER)
+        .bind(owner.as_str())
         .bind(key)
         .fetch_optional(&mut *tx)
         .await?;
@@ -375,12 +434,29 @@ pub async fn create_job(
                     format!("key already used by job `{id}` with another body"),
                 ));
             }
-            let job = job_or_404(&state, &id).await?;
+            let job = job_or_404(&state, &owner, &id).await?;
             let mut r = created(StatusCode::ACCEPTED, &job.urls.self_, &job);
             r.headers_mut()
                 .insert("idempotent-replayed", HeaderValue::from_static("true"));
             return Ok(r);
         }
+    }
+    let max_queued = state.config.job_limits.max_queued_per_key;
+    let queued: i64 =
+        sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE owner = ? AND status = 'queued'")
+            .bind(owner.as_str())
+            .fetch_one(&mut *tx)
+            .await?;
+    if queued as usize >= max_queued {
+        return Err(ApiError::too_many(
+            "max_queued_jobs_per_key",
+            max_queued,
+            format!(
+                "this key has {queued} jobs queued, the limit of {max_queued} \
+                 (max_queued_jobs_per_key); retry once some have started"
+            ),
+            QUEUE_FULL_RETRY_SECONDS,
+        ));
     }
     let frame_count: i64 = sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ?")
         .bind(&sequence.id)
@@ -393,7 +469,7 @@ pub async fn create_job(
          idempotency_key, request_hash, created_at) VALUES (?, ?, ?, ?, ?, ?, 'queued', ?, ?, ?)",
     )
     .bind(&id)
-    .bind(OPEN_OWNER)
+    .bind(owner.as_str())
     .bind(&mesh.id)
     .bind(&sequence.id)
     .bind(frame_count)
@@ -405,7 +481,7 @@ pub async fn create_job(
     .await?;
     tx.commit().await?;
     state.wake.notify_one();
-    let job = job_or_404(&state, &id).await?;
+    let job = job_or_404(&state, &owner, &id).await?;
     Ok(created(StatusCode::ACCEPTED, &job.urls.self_, &job))
 }
 
@@ -438,6 +514,7 @@ pub struct JobsQuery {
 )]
 pub async fn list_jobs(
     State(state): State<AppState>,
+    owner: Owner,
     Query(q): Query<JobsQuery>,
 ) -> ApiResult<axum::Json<Page<JobDoc>>> {
     let (size, after) = super::PageQuery {
@@ -450,7 +527,7 @@ pub async fn list_jobs(
          AND (?3 IS NULL OR status = ?3) ORDER BY seq LIMIT ?4"
     );
     let rows = sqlx::query(&sql)
-        .bind(OPEN_OWNER)
+        .bind(owner.as_str())
         .bind(after)
         .bind(q.status.map(JobStatus::as_str))
         .bind(size + 1)
@@ -477,9 +554,10 @@ pub async fn list_jobs(
 )]
 pub async fn get_job(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<JobDoc>> {
-    job_or_404(&state, &id).await.map(axum::Json)
+    job_or_404(&state, &owner, &id).await.map(axum::Json)
 }
 
 /// Cancel a job: a queued one at once, a running one at its next iteration.
@@ -498,13 +576,14 @@ pub async fn get_job(
 )]
 pub async fn cancel_job(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     let mut tx = state.db.begin_immediate().await?;
     let status: Option<String> =
         sqlx::query_scalar("SELECT status FROM jobs WHERE id = ? AND owner = ?")
             .bind(&id)
-            .bind(OPEN_OWNER)
+            .bind(owner.as_str())
             .fetch_optional(&mut *tx)
             .await?;
     let Some(status) = status.as_deref().and_then(JobStatus::parse) else {
@@ -540,7 +619,7 @@ pub async fn cancel_job(
     };
     tx.commit().await?;
     state.signal_cancel(&id);
-    let job = job_or_404(&state, &id).await?;
+    let job = job_or_404(&state, &owner, &id).await?;
     Ok((code, axum::Json(job)).into_response())
 }
 
@@ -551,7 +630,7 @@ pub fn cancelled_problem() -> Problem {
         "cancelled",
         "the job was cancelled by a client",
     )
-    .problem
+    .into_problem()
 }
 
 /// How often an event stream looks at its job.
@@ -559,6 +638,7 @@ const EVENT_POLL: Duration = Duration::from_millis(150);
 
 struct EventCursor {
     state: AppState,
+    owner: Owner,
     id: String,
     status: Option<JobStatus>,
     progress: Option<ProgressDoc>,
@@ -576,7 +656,7 @@ fn event(name: &str, data: &impl Serialize) -> Event {
 impl EventCursor {
     /// Looks at the job once and queues what changed.
     async fn poll(&mut self) {
-        let job = match find_job(&self.state, OPEN_OWNER, &self.id).await {
+        let job = match find_job(&self.state, self.owner.as_str(), &self.id).await {
             Ok(Some(job)) => job,
             Ok(None) => {
                 self.pending.push_back(event(
@@ -640,11 +720,13 @@ impl EventCursor {
 )]
 pub async fn job_events(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    job_or_404(&state, &id).await?;
+    job_or_404(&state, &owner, &id).await?;
     let cursor = EventCursor {
         state,
+        owner,
         id,
         status: None,
         progress: None,
@@ -658,8 +740,8 @@ pub async fn job_events(
         .into_response())
 }
 
-async fn succeeded_job(state: &AppState, id: &str) -> ApiResult<JobDoc> {
-    let job = job_or_404(state, id).await?;
+async fn succeeded_job(state: &AppState, owner: &Owner, id: &str) -> ApiResult<JobDoc> {
+    let job = job_or_404(state, owner, id).await?;
     if job.status != JobStatus::Succeeded {
         return Err(ApiError::conflict(format!(
             "job `{id}` is {}; its result exists once it has succeeded",
@@ -686,9 +768,10 @@ async fn succeeded_job(state: &AppState, id: &str) -> ApiResult<JobDoc> {
 )]
 pub async fn job_result(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    succeeded_job(&state, &id).await?;
+    succeeded_job(&state, &owner, &id).await?;
     let summary: Option<String> =
         sqlx::query_scalar("SELECT summary FROM results WHERE job_id = ?")
             .bind(&id)
@@ -725,9 +808,10 @@ pub async fn job_result(
 )]
 pub async fn job_frame(
     State(state): State<AppState>,
+    owner: Owner,
     Path((id, index)): Path<(String, u32)>,
 ) -> ApiResult<axum::Json<FrameDocument>> {
-    succeeded_job(&state, &id).await?;
+    succeeded_job(&state, &owner, &id).await?;
     let row = sqlx::query(
         "SELECT time, vertices, outlier_probability, vertex_of_observation FROM result_frames \
          WHERE job_id = ? AND idx = ?",
@@ -774,9 +858,10 @@ pub async fn job_frame(
 )]
 pub async fn skinned_glb(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    succeeded_job(&state, &id).await?;
+    succeeded_job(&state, &owner, &id).await?;
     let glb: Option<Vec<u8>> = sqlx::query_scalar("SELECT glb FROM results WHERE job_id = ?")
         .bind(&id)
         .fetch_optional(&state.db.read)

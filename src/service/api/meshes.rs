@@ -1,23 +1,20 @@
 //! `/v1/meshes`: reference meshes (GLB or glTF JSON with embedded buffers).
 
-use axum::extract::{Path, Query, State};
-use axum::http::{HeaderMap, StatusCode};
+use axum::extract::{Path, Query, Request, State};
+use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use sqlx::Row;
 use sqlx::sqlite::SqliteRow;
 use utoipa::{IntoParams, ToSchema};
 
-use super::{Page, PageQuery, RawBody, blocking, content_type, created, page_of};
+use super::{BodyRoute, Page, PageQuery, blocking, content_type, created, page_of, read_body};
 use crate::service::AppState;
+use crate::service::auth::Owner;
 use crate::service::db::{now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, Problem};
 
-/// The owner of resources while the service runs without API keys (issue 5 adds keys).
-pub const OPEN_OWNER: &str = "";
-
-/// Longest resource name accepted, in characters.
-pub const MAX_NAME_CHARS: usize = 256;
+pub use crate::service::auth::OPEN_OWNER;
 
 /// An axis-aligned bounding box.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -55,7 +52,8 @@ pub struct MeshDoc {
 #[derive(Debug, Clone, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct NameQuery {
-    /// A name for the resource (at most 256 characters).
+    /// A name for the resource: plain text, kept verbatim and never used as a path (at most
+    /// `--max-name-chars` characters, default 200; no control characters).
     pub name: Option<String>,
 }
 
@@ -64,13 +62,17 @@ pub struct NameQuery {
 #[schema(value_type = String, format = Binary)]
 pub struct BinaryBody(pub Vec<u8>);
 
-/// Checks a `?name=`.
-pub fn check_name(name: &Option<String>) -> ApiResult<()> {
+/// Checks a resource name: at most `max` characters, no control characters. A name is
+/// plain text, stored and returned verbatim; it never names a file.
+pub fn check_name(name: &Option<String>, max: usize) -> ApiResult<()> {
     if let Some(n) = name {
-        if n.chars().count() > MAX_NAME_CHARS {
-            return Err(ApiError::invalid(
+        let count = n.chars().count();
+        if count > max {
+            return Err(ApiError::over_limit(
                 "name",
-                format!("must be at most {MAX_NAME_CHARS} characters"),
+                "max_name_chars",
+                max,
+                format!("must be at most {max} characters, got {count}"),
             ));
         }
         if n.chars().any(char::is_control) {
@@ -138,29 +140,30 @@ const MESH_TYPES: [&str; 2] = ["model/gltf-binary", "model/gltf+json"];
         (status = 201, description = "Stored", body = MeshDoc,
          headers(("Location" = String, description = "The mesh's URL"))),
         (status = 400, description = "Malformed request", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the upload limit", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the route's limit (`limit`: `max_mesh_bytes`)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not a glTF content type", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid glTF or geometry; `errors` names the accessor", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid glTF or geometry (`errors` names the accessor), more vertices than `max_vertices`, or a bad name", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn create_mesh(
     State(state): State<AppState>,
+    owner: Owner,
     Query(q): Query<NameQuery>,
-    headers: HeaderMap,
-    RawBody(body): RawBody,
+    request: Request,
 ) -> ApiResult<Response> {
-    let ct = content_type(&headers);
+    let ct = content_type(request.headers());
     let ct = match ct.as_deref() {
         Some(c) if MESH_TYPES.contains(&c) => c.to_string(),
         other => return Err(ApiError::unsupported_media_type(other, &MESH_TYPES)),
     };
-    check_name(&q.name)?;
+    check_name(&q.name, state.config.max_name_chars)?;
+    let (_, body) = read_body(&state, BodyRoute::Mesh, request).await?;
     let limits = state.config.limits;
     let bytes = body.clone();
     let mesh = blocking(move || crate::io::mesh::read_mesh(&bytes, &limits))
         .await?
-        .map_err(|e| ApiError::input(&e))?;
+        .map_err(|e| ApiError::input_within(&e, &limits))?;
     if mesh.vertices.is_empty() {
         return Err(ApiError::invalid("body", "the mesh has no vertices"));
     }
@@ -179,7 +182,7 @@ pub async fn create_mesh(
          VALUES (?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(&upload_id)
-    .bind(OPEN_OWNER)
+    .bind(owner.as_str())
     .bind(&ct)
     .bind(&sha)
     .bind(body.len() as i64)
@@ -192,7 +195,7 @@ pub async fn create_mesh(
          VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(&id)
-    .bind(OPEN_OWNER)
+    .bind(owner.as_str())
     .bind(&q.name)
     .bind(&upload_id)
     .bind(mesh.vertices.len() as i64)
@@ -235,6 +238,7 @@ pub async fn create_mesh(
 )]
 pub async fn list_meshes(
     State(state): State<AppState>,
+    owner: Owner,
     Query(q): Query<PageQuery>,
 ) -> ApiResult<axum::Json<Page<MeshDoc>>> {
     let (size, after) = q.bounds()?;
@@ -243,7 +247,7 @@ pub async fn list_meshes(
          WHERE m.owner = ? AND m.seq > ? ORDER BY m.seq LIMIT ?"
     );
     let rows = sqlx::query(&sql)
-        .bind(OPEN_OWNER)
+        .bind(owner.as_str())
         .bind(after)
         .bind(size + 1)
         .fetch_all(&state.db.read)
@@ -269,9 +273,10 @@ pub async fn list_meshes(
 )]
 pub async fn get_mesh(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<MeshDoc>> {
-    find_mesh(&state, OPEN_OWNER, &id)
+    find_mesh(&state, owner.as_str(), &id)
         .await?
         .map(axum::Json)
         .ok_or_else(|| ApiError::not_found("mesh", &id))
@@ -292,13 +297,14 @@ pub async fn get_mesh(
 )]
 pub async fn delete_mesh(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     let mut tx = state.db.begin_immediate().await?;
     let upload: Option<String> =
         sqlx::query_scalar("SELECT upload_id FROM meshes WHERE id = ? AND owner = ?")
             .bind(&id)
-            .bind(OPEN_OWNER)
+            .bind(owner.as_str())
             .fetch_optional(&mut *tx)
             .await?;
     let Some(upload) = upload else {

@@ -6,7 +6,7 @@ pub mod sequences;
 pub mod system;
 
 use axum::body::{Body, Bytes};
-use axum::extract::{DefaultBodyLimit, FromRequest, MatchedPath, Request, State};
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -19,6 +19,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::AppState;
+use super::config::Config;
 use super::problem::{ApiError, ApiResult, FieldError, PROBLEM_JSON, kind_of};
 
 /// Every documented route, with the OpenAPI document they make.
@@ -54,17 +55,25 @@ pub fn router(state: AppState) -> axum::Router {
         .route_layer(middleware::from_fn(tag_route))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(limit))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            super::auth::authenticate,
+        ))
         .layer(middleware::from_fn_with_state(state.clone(), observe))
-        .layer(
-            TraceLayer::new_for_http().make_span_with(|req: &Request| {
-                let id = req
-                    .headers()
-                    .get("x-request-id")
-                    .and_then(|v| v.to_str().ok())
-                    .unwrap_or("-");
-                tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
-            }),
-        )
+        .layer(TraceLayer::new_for_http().make_span_with(|req: &Request| {
+            let id = req
+                .headers()
+                .get("x-request-id")
+                .and_then(|v| v.to_str().ok())
+                .unwrap_or("-");
+            tracing::info_span!(
+                "request",
+                method = %req.method(),
+                uri = %req.uri(),
+                request_id = %id,
+                owner = tracing::field::Empty,
+            )
+        }))
         .layer(PropagateRequestIdLayer::x_request_id())
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
         .with_state(state)
@@ -144,39 +153,96 @@ async fn into_problem(response: Response) -> Response {
     Response::from_parts(parts, problem_body)
 }
 
-/// The request body, or a 413/400 problem.
-#[derive(Debug)]
-pub struct RawBody(pub Bytes);
+/// A route with its own body limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BodyRoute {
+    /// `POST /v1/meshes`.
+    Mesh,
+    /// `POST /v1/sequences`.
+    Sequence,
+    /// `POST /v1/sequences/{id}/frames`.
+    Frame,
+    /// `POST /v1/jobs`.
+    Job,
+}
 
-impl<S: Send + Sync> FromRequest<S> for RawBody {
-    type Rejection = ApiError;
-
-    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        let limit_hint = req
-            .headers()
-            .get(header::CONTENT_LENGTH)
-            .and_then(|v| v.to_str().ok())
-            .map(str::to_string);
-        Bytes::from_request(req, state)
-            .await
-            .map(RawBody)
-            .map_err(|e| body_rejection(e.status(), &e.body_text(), limit_hint))
+/// The body limit of `route`: `(name of the cap, bytes)`, the route's own or the global
+/// `max_body_bytes`, whichever is smaller.
+pub fn body_cap(config: &Config, route: BodyRoute) -> (&'static str, usize) {
+    let l = &config.body_limits;
+    let (name, value) = match route {
+        BodyRoute::Mesh => ("max_mesh_bytes", l.mesh),
+        BodyRoute::Sequence => ("max_sequence_bytes", l.sequence),
+        BodyRoute::Frame => ("max_frame_bytes", l.frame),
+        BodyRoute::Job => ("max_job_bytes", l.job),
+    };
+    if config.max_body_bytes < value {
+        ("max_body_bytes", config.max_body_bytes)
+    } else {
+        (name, value)
     }
 }
 
-fn body_rejection(status: StatusCode, text: &str, length: Option<String>) -> ApiError {
-    if status == StatusCode::PAYLOAD_TOO_LARGE {
-        ApiError::new(
-            status,
-            "payload-too-large",
-            format!(
-                "the request body{} is over the upload limit (RIGIDITY_MAX_BODY_BYTES)",
-                length.map_or(String::new(), |l| format!(" ({l} bytes)"))
-            ),
-        )
-    } else {
-        ApiError::new(status, kind_of(status), text.to_string())
+/// Of a body refused as too large, at most this much is read and thrown away before the
+/// 413 is sent, so that a client still sending it reads the answer instead of a reset
+/// connection. A larger body gets the 413 at once, and the connection closes.
+const DRAIN_BYTES: usize = 32 * 1024 * 1024;
+
+/// The longest time spent draining a refused body.
+const DRAIN_TIME: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Reads and discards up to [`DRAIN_BYTES`] of what is left of a body, within [`DRAIN_TIME`].
+async fn drain(mut stream: axum::body::BodyDataStream) {
+    use futures_util::StreamExt;
+    let read = async {
+        let mut n = 0usize;
+        while let Some(Ok(chunk)) = stream.next().await {
+            n += chunk.len();
+            if n > DRAIN_BYTES {
+                break;
+            }
+        }
+    };
+    let _ = tokio::time::timeout(DRAIN_TIME, read).await;
+}
+
+/// Reads a request's whole body within `route`'s limit: a body over it is a 413 naming
+/// the cap (refused from its `Content-Length` before any byte is kept, when it announces
+/// one); a body that breaks off is a 400.
+pub async fn read_body(
+    state: &AppState,
+    route: BodyRoute,
+    req: Request,
+) -> ApiResult<(axum::http::request::Parts, Bytes)> {
+    use futures_util::StreamExt;
+    let (name, cap) = body_cap(&state.config, route);
+    let (parts, body) = req.into_parts();
+    let length = parts
+        .headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string);
+    let announced = length.as_deref().and_then(|l| l.parse::<u64>().ok());
+    let too_large = || ApiError::body_too_large(name, cap, length.as_deref());
+    let mut stream = body.into_data_stream();
+    if let Some(n) = announced.filter(|n| *n > cap as u64) {
+        if n <= DRAIN_BYTES as u64 {
+            drain(stream).await;
+        }
+        return Err(too_large());
     }
+    let mut bytes = Vec::with_capacity(announced.map_or(0, |n| n as usize).min(cap));
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(|e| {
+            ApiError::bad_request(format!("the request body could not be read: {e}"))
+        })?;
+        if bytes.len() + chunk.len() > cap {
+            drain(stream).await;
+            return Err(too_large());
+        }
+        bytes.extend_from_slice(&chunk);
+    }
+    Ok((parts, Bytes::from(bytes)))
 }
 
 /// The media type of a request, lower case, without parameters.

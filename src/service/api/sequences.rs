@@ -1,18 +1,22 @@
 //! `/v1/sequences`: capture sequences, uploaded whole or streamed frame by frame.
 
+use axum::body::Body;
 use axum::extract::{FromRequest, Multipart, Path, Query, Request, State};
-use axum::http::{HeaderMap, StatusCode};
+use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use sqlx::sqlite::SqliteRow;
 use sqlx::{Row, Sqlite, Transaction};
 use utoipa::{IntoParams, ToSchema};
 
-use super::meshes::{BinaryBody, OPEN_OWNER, check_name};
-use super::{Page, PageQuery, RawBody, blocking, content_type, created, is_json, page_of};
+use super::meshes::{BinaryBody, check_name};
+use super::{
+    BodyRoute, Page, PageQuery, blocking, content_type, created, is_json, page_of, read_body,
+};
 use crate::geometry::Frame;
 use crate::io::InputError;
 use crate::service::AppState;
+use crate::service::auth::Owner;
 use crate::service::db::{encode_points, now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, FieldError, Problem};
 
@@ -141,6 +145,7 @@ struct Part {
 
 async fn insert_upload(
     tx: &mut Transaction<'static, Sqlite>,
+    owner: &str,
     part: &Part,
     now: &str,
 ) -> Result<(String, String), sqlx::Error> {
@@ -151,7 +156,7 @@ async fn insert_upload(
          VALUES (?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(&id)
-    .bind(OPEN_OWNER)
+    .bind(owner)
     .bind(&part.content_type)
     .bind(&sha)
     .bind(part.bytes.len() as i64)
@@ -220,16 +225,18 @@ async fn read_multipart(mut multipart: Multipart) -> ApiResult<Vec<Part>> {
 }
 
 fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError {
-    let status = e.status();
-    if status == StatusCode::PAYLOAD_TOO_LARGE {
-        ApiError::new(
-            status,
-            "payload-too-large",
-            "the request body is over the upload limit (RIGIDITY_MAX_BODY_BYTES)",
-        )
-    } else {
-        ApiError::bad_request(format!("malformed multipart body: {}", e.body_text()))
-    }
+    // The body is already in memory within the route's limit: any error is malformation.
+    ApiError::bad_request(format!("malformed multipart body: {}", e.body_text()))
+}
+
+/// 422 naming `max_frames`: `count` frames are more than a sequence may hold.
+fn too_many_frames(location: &str, count: usize, max: usize) -> ApiError {
+    ApiError::over_limit(
+        location,
+        "max_frames",
+        max,
+        format!("{count} frames are more than the limit of {max} frames per sequence"),
+    )
 }
 
 const SEQUENCE_TYPES: [&str; 2] = ["application/json", "multipart/form-data"];
@@ -252,23 +259,32 @@ const SEQUENCE_TYPES: [&str; 2] = ["application/json", "multipart/form-data"];
         (status = 201, description = "Stored", body = SequenceDoc,
          headers(("Location" = String, description = "The sequence's URL"))),
         (status = 400, description = "Malformed JSON or multipart body", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the upload limit", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the route's limit (`limit`: `max_sequence_bytes`)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Neither JSON nor multipart", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid frames; `errors` names the frame and point", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid frames (`errors` names the frame and point), over `max_frames` or `max_points_per_frame`, or a bad name", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn create_sequence(
     State(state): State<AppState>,
+    owner: Owner,
     Query(q): Query<super::meshes::NameQuery>,
     request: Request,
 ) -> ApiResult<Response> {
-    check_name(&q.name)?;
+    let max_name = state.config.max_name_chars;
+    check_name(&q.name, max_name)?;
     let ct = content_type(request.headers());
     let limits = state.config.limits;
     let json = is_json(ct.as_deref());
+    let multipart = ct.as_deref() == Some("multipart/form-data");
+    if !json && !multipart {
+        return Err(ApiError::unsupported_media_type(
+            ct.as_deref(),
+            &SEQUENCE_TYPES,
+        ));
+    }
+    let (head, body) = read_body(&state, BodyRoute::Sequence, request).await?;
     let (name, frames, parts) = if json {
-        let RawBody(body) = RawBody::from_request(request, &state).await?;
         super::check_json_syntax(&body)?;
         let bytes = body.to_vec();
         let (name, frames) = if let Some(name) = empty_sequence(&bytes) {
@@ -277,7 +293,7 @@ pub async fn create_sequence(
             let b = bytes.clone();
             let seq = blocking(move || crate::io::frames::read_sequence_json(&b, &limits))
                 .await?
-                .map_err(|e| ApiError::input(&e))?;
+                .map_err(|e| ApiError::input_within(&e, &limits))?;
             (seq.name, seq.frames)
         };
         let part = Part {
@@ -285,16 +301,14 @@ pub async fn create_sequence(
             bytes,
         };
         (name, frames, vec![part])
-    } else if ct.as_deref() == Some("multipart/form-data") {
+    } else {
+        let request = Request::from_parts(head, Body::from(body));
         let multipart = Multipart::from_request(request, &state)
             .await
             .map_err(|e| ApiError::bad_request(e.body_text()))?;
         let parts = read_multipart(multipart).await?;
         if parts.len() > limits.max_frames {
-            return Err(ApiError::invalid(
-                "body",
-                format!("more than {} frames", limits.max_frames),
-            ));
+            return Err(too_many_frames("body", parts.len(), limits.max_frames));
         }
         let owned: Vec<Vec<u8>> = parts.iter().map(|p| p.bytes.clone()).collect();
         let frames = blocking(move || {
@@ -305,23 +319,18 @@ pub async fn create_sequence(
                 .collect::<Result<Vec<_>, InputError>>()
         })
         .await?
-        .map_err(|e| ApiError::input(&e))?;
+        .map_err(|e| ApiError::input_within(&e, &limits))?;
         (None, frames, parts)
-    } else {
-        return Err(ApiError::unsupported_media_type(
-            ct.as_deref(),
-            &SEQUENCE_TYPES,
-        ));
     };
     check_times(&frames, None, 0)?;
     let name = q.name.or(name);
-    check_name(&name)?;
+    check_name(&name, max_name)?;
     let id = uuid::Uuid::new_v4().to_string();
     let now = now_rfc3339();
     let mut tx = state.db.begin_immediate().await?;
     let mut upload_ids = Vec::with_capacity(parts.len());
     for p in &parts {
-        upload_ids.push(insert_upload(&mut tx, p, &now).await?.0);
+        upload_ids.push(insert_upload(&mut tx, owner.as_str(), p, &now).await?.0);
     }
     // JSON: one upload for the document and all its frames; multipart: one per part.
     let document = if json { upload_ids.first() } else { None };
@@ -330,7 +339,7 @@ pub async fn create_sequence(
          VALUES (?, ?, ?, ?, ?, ?)",
     )
     .bind(&id)
-    .bind(OPEN_OWNER)
+    .bind(owner.as_str())
     .bind(&name)
     .bind(frames.len() as i64)
     .bind(document)
@@ -342,7 +351,7 @@ pub async fn create_sequence(
         insert_frame(&mut tx, &id, i, f, upload.map_or("", |u| u.as_str())).await?;
     }
     tx.commit().await?;
-    let doc = find_sequence(&state, OPEN_OWNER, &id)
+    let doc = find_sequence(&state, owner.as_str(), &id)
         .await?
         .ok_or_else(|| ApiError::internal(&"a sequence vanished after its insert"))?;
     Ok(created(
@@ -378,20 +387,20 @@ const FRAME_TYPES: [&str; 3] = [
         (status = 400, description = "Malformed body", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such sequence", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "Another frame was appended at the same moment; retry", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the upload limit", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the route's limit (`limit`: `max_frame_bytes`)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Unsupported content type", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid frame, or a time not after the last frame's", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid frame, a time not after the last frame's, or over `max_frames` or `max_points_per_frame`", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn append_frame(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
     Query(q): Query<TimeQuery>,
-    headers: HeaderMap,
-    RawBody(body): RawBody,
+    request: Request,
 ) -> ApiResult<Response> {
-    let ct = content_type(&headers);
+    let ct = content_type(request.headers());
     let kind = match ct.as_deref() {
         c if is_json(c) => "application/json",
         Some("application/x-ply") => "application/x-ply",
@@ -406,17 +415,12 @@ pub async fn append_frame(
             ));
         }
     }
-    let (count, last_time) = sequence_tail(&state, &id).await?;
+    let (count, last_time) = sequence_tail(&state, owner.as_str(), &id).await?;
     let limits = state.config.limits;
     if count >= limits.max_frames {
-        return Err(ApiError::invalid(
-            "frames",
-            format!(
-                "the sequence already holds the maximum of {} frames",
-                limits.max_frames
-            ),
-        ));
+        return Err(too_many_frames("frames", count + 1, limits.max_frames));
     }
+    let (_, body) = read_body(&state, BodyRoute::Frame, request).await?;
     if kind == "application/json" {
         super::check_json_syntax(&body)?;
     }
@@ -429,7 +433,7 @@ pub async fn append_frame(
         _ => crate::io::frames::read_raw_f32(&b, count, time, &limits),
     })
     .await?
-    .map_err(|e| ApiError::input(&e))?;
+    .map_err(|e| ApiError::input_within(&e, &limits))?;
     if let Some(last) = last_time {
         if !(frame.time > last) {
             return Err(ApiError::invalid(
@@ -446,7 +450,7 @@ pub async fn append_frame(
     let current: Option<i64> =
         sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ? AND owner = ?")
             .bind(&id)
-            .bind(OPEN_OWNER)
+            .bind(owner.as_str())
             .fetch_optional(&mut *tx)
             .await?;
     match current {
@@ -462,7 +466,7 @@ pub async fn append_frame(
         content_type: kind.to_string(),
         bytes,
     };
-    let (upload_id, sha) = insert_upload(&mut tx, &part, &now).await?;
+    let (upload_id, sha) = insert_upload(&mut tx, owner.as_str(), &part, &now).await?;
     insert_frame(&mut tx, &id, count, &frame, &upload_id).await?;
     sqlx::query("UPDATE sequences SET frame_count = frame_count + 1 WHERE id = ?")
         .bind(&id)
@@ -485,11 +489,11 @@ pub async fn append_frame(
 }
 
 /// `(frame_count, last frame's time)` of a sequence, or 404.
-async fn sequence_tail(state: &AppState, id: &str) -> ApiResult<(usize, Option<f64>)> {
+async fn sequence_tail(state: &AppState, owner: &str, id: &str) -> ApiResult<(usize, Option<f64>)> {
     let count: Option<i64> =
         sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ? AND owner = ?")
             .bind(id)
-            .bind(OPEN_OWNER)
+            .bind(owner)
             .fetch_optional(&state.db.read)
             .await?;
     let Some(count) = count else {
@@ -587,6 +591,7 @@ pub async fn find_sequence(
 )]
 pub async fn list_sequences(
     State(state): State<AppState>,
+    owner: Owner,
     Query(q): Query<PageQuery>,
 ) -> ApiResult<axum::Json<Page<SequenceDoc>>> {
     let (size, after) = q.bounds()?;
@@ -594,7 +599,7 @@ pub async fn list_sequences(
         "SELECT seq, id, name, frame_count, created_at FROM sequences \
          WHERE owner = ? AND seq > ? ORDER BY seq LIMIT ?",
     )
-    .bind(OPEN_OWNER)
+    .bind(owner.as_str())
     .bind(after)
     .bind(size + 1)
     .fetch_all(&state.db.read)
@@ -623,9 +628,10 @@ pub async fn list_sequences(
 )]
 pub async fn get_sequence(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<SequenceDoc>> {
-    find_sequence(&state, OPEN_OWNER, &id)
+    find_sequence(&state, owner.as_str(), &id)
         .await?
         .map(axum::Json)
         .ok_or_else(|| ApiError::not_found("sequence", &id))
@@ -646,13 +652,14 @@ pub async fn get_sequence(
 )]
 pub async fn delete_sequence(
     State(state): State<AppState>,
+    owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     let mut tx = state.db.begin_immediate().await?;
     let exists: Option<i64> =
         sqlx::query_scalar("SELECT seq FROM sequences WHERE id = ? AND owner = ?")
             .bind(&id)
-            .bind(OPEN_OWNER)
+            .bind(owner.as_str())
             .fetch_optional(&mut *tx)
             .await?;
     if exists.is_none() {
