@@ -41,9 +41,11 @@ pub(crate) fn load(bytes: &[u8]) -> Result<Loaded, InputError> {
         ));
     }
     let invalid = |e: gltf::Error| InputError::whole(format!("not a valid glTF 2.0 file: {e}"));
+    check_glb_header(bytes)?;
     let Gltf { document, blob } = Gltf::from_slice_without_validation(bytes).map_err(invalid)?;
     let root = document.into_json();
     check_position_indices(&root)?;
+    check_animation_targets(&root)?;
     for ext in &root.extensions_required {
         if !GEOMETRY_NEUTRAL_EXTENSIONS.contains(&ext.as_str()) {
             return Err(InputError::at(
@@ -105,6 +107,70 @@ fn check_position_indices(root: &gltf::json::Root) -> Result<(), InputError> {
                         ),
                     ));
                 }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The gltf crate subtracts the header size from a GLB's declared length unchecked (an
+/// overflow panic under debug assertions): refuse a declared length below the header.
+fn check_glb_header(bytes: &[u8]) -> Result<(), InputError> {
+    if !bytes.starts_with(b"glTF") {
+        return Ok(());
+    }
+    let declared = bytes
+        .get(8..12)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+    match declared {
+        Some(length) if length >= 20 => Ok(()),
+        Some(length) => Err(InputError::at(
+            "GLB header",
+            format!(
+                "declares a total length of {length} bytes, less than a header and one chunk header (20)"
+            ),
+        )),
+        None => Err(InputError::at(
+            "GLB header",
+            "the file ends inside the 12-byte header",
+        )),
+    }
+}
+
+/// gltf-json's validation does not check animation channel targets, and the crate's
+/// accessors then unwrap them: a target node out of range or an unknown path would panic.
+fn check_animation_targets(root: &gltf::json::Root) -> Result<(), InputError> {
+    for (a, animation) in root.animations.iter().enumerate() {
+        for (c, channel) in animation.channels.iter().enumerate() {
+            let location = format!("animation {a}, channel {c}");
+            if channel.target.node.value() >= root.nodes.len() {
+                return Err(InputError::at(
+                    location,
+                    format!(
+                        "targets node {}, but the file has {} nodes",
+                        channel.target.node.value(),
+                        root.nodes.len()
+                    ),
+                ));
+            }
+            if matches!(
+                channel.target.path,
+                gltf::json::validation::Checked::Invalid
+            ) {
+                return Err(InputError::at(
+                    location,
+                    "has an unknown target path (expected translation, rotation, scale or weights)",
+                ));
+            }
+            if channel.sampler.value() >= animation.samplers.len() {
+                return Err(InputError::at(
+                    location,
+                    format!(
+                        "uses sampler {}, but the animation has {} samplers",
+                        channel.sampler.value(),
+                        animation.samplers.len()
+                    ),
+                ));
             }
         }
     }
