@@ -48,6 +48,11 @@ async fn whole_flow_on_the_cylinder() {
     assert_eq!(job["params"]["clusters"], 3);
     assert_eq!(job["params"]["neighbors"], 10, "defaults are filled in");
     assert!(job["error"].is_null());
+    assert_eq!(
+        job["progress"]["frames_total"],
+        data.frames.len(),
+        "known from submission"
+    );
 
     let job = wait_job(c, b, &id, LONG, is_final).await;
     assert_eq!(job["status"], "succeeded", "{job}");

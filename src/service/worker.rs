@@ -124,7 +124,7 @@ async fn claim(state: &AppState, owner: &str) -> Result<Option<Claim>, sqlx::Err
     let row = sqlx::query(
         "UPDATE jobs SET status = 'running', attempts = attempts + 1, lease_owner = ?1, \
              lease_expires_at = ?2, started_at = COALESCE(started_at, ?3), \
-             frames_done = 0, frames_total = 0, iteration = 0 \
+             frames_done = 0, iteration = 0 \
          WHERE id = (SELECT id FROM jobs \
                      WHERE status = 'queued' OR (status = 'running' AND lease_expires_at < ?4) \
                      ORDER BY seq LIMIT 1) \

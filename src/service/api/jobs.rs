@@ -465,14 +465,17 @@ pub async fn create_job(
         .ok_or_else(|| ApiError::invalid("sequence_id", "the sequence was just deleted"))?;
     let id = uuid::Uuid::new_v4().to_string();
     sqlx::query(
-        "INSERT INTO jobs (id, owner, mesh_id, sequence_id, frame_count, params, status, \
-         idempotency_key, request_hash, created_at) VALUES (?, ?, ?, ?, ?, ?, 'queued', ?, ?, ?)",
+        "INSERT INTO jobs (id, owner, mesh_id, sequence_id, frame_count, frames_total, params, \
+         status, idempotency_key, request_hash, created_at) \
+         VALUES (?, ?, ?, ?, ?, ?, ?, 'queued', ?, ?, ?)",
     )
     .bind(&id)
     .bind(owner.as_str())
     .bind(&mesh.id)
     .bind(&sequence.id)
     .bind(frame_count)
+    // What the solver will process: every `frame_step`-th frame.
+    .bind((frame_count as u64).div_ceil(solver_params.frame_step.max(1) as u64) as i64)
     .bind(&params)
     .bind(&key)
     .bind(&hash)
