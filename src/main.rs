@@ -108,6 +108,9 @@ struct EvaluateArgs {
     /// Weight of the per-vertex motion evidence in the segmentation (0: off).
     #[arg(long)]
     evidence: Option<f64>,
+    /// Weight of the surface smoothness (Potts) term on β (0: off).
+    #[arg(long)]
+    smoothness: Option<f64>,
     /// Start each frame from a constant-velocity prediction.
     #[arg(long)]
     predict: bool,
@@ -168,6 +171,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         beta_threshold: a.beta_threshold.unwrap_or(d.beta_threshold),
         tolerance: a.tolerance.unwrap_or(d.tolerance),
         motion_evidence: a.evidence.unwrap_or(d.motion_evidence),
+        smoothness: a.smoothness.unwrap_or(d.smoothness),
         ..d
     };
     let start = Instant::now();

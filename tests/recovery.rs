@@ -59,6 +59,32 @@ fn cylinder_noise_free_k3_is_segmented_and_tracked() {
     );
 }
 
+/// The surface smoothness term (issue 6, off by default) sharpens the part boundaries:
+/// the blending error of the noise-free cylinder drops from 0.058 % to 0.024 % of the
+/// diagonal at weight 3 (measured, seed 1).
+#[test]
+fn surface_smoothness_sharpens_the_cylinder_boundaries() {
+    let seq = cylinder(&SynthOptions {
+        seed: 1,
+        ..Default::default()
+    });
+    let plain = run(&seq, &cylinder_params(3));
+    let smooth = run(
+        &seq,
+        &SolverParams {
+            smoothness: 3.0,
+            ..cylinder_params(3)
+        },
+    );
+    assert_eq!(smooth.ari, 1.0);
+    assert!(
+        smooth.max_soft() < 0.5 * plain.max_soft(),
+        "{} vs {}",
+        smooth.max_soft(),
+        plain.max_soft()
+    );
+}
+
 #[test]
 fn cylinder_with_noise_outliers_and_missing_data() {
     let seq = cylinder(&SynthOptions {

@@ -210,7 +210,7 @@ pub fn solve(
 ) -> Result<SolverOutput, SolverError> {
     validate_input(mesh, frames)?;
     params.validate(mesh.vertices.len())?;
-    let problem = state::Problem::new(&mesh.vertices, frames, params);
+    let problem = state::Problem::new(&mesh.vertices, &mesh.triangles, frames, params);
     sequence::run(&problem, observer)
 }
 

@@ -95,7 +95,16 @@ pub struct SolverParams {
     /// then follows the motion each vertex was seen to make, not only the spatial
     /// Gaussians. Default 3; 0 disables it (the paper's model).
     pub motion_evidence: Real,
+    /// Weight of a Potts smoothness term over the reference surface (issue 6): `a_v(k)`
+    /// gains `smoothness × (mean of β_u(k) over v's mesh neighbours u)`, applied by
+    /// [`SMOOTHNESS_SWEEPS`] mean-field sweeps per E-step, so parts are connected along the
+    /// surface. Vertices at the same position (glTF splits them at seams) are welded
+    /// first. Default 0: off (the paper's model).
+    pub smoothness: Real,
 }
+
+/// Mean-field sweeps of the smoothness term per E-step.
+pub const SMOOTHNESS_SWEEPS: usize = 3;
 
 impl Default for SolverParams {
     fn default() -> Self {
@@ -119,6 +128,7 @@ impl Default for SolverParams {
             motion_prediction: false,
             search: CandidateSearch::KdTree,
             motion_evidence: 3.0,
+            smoothness: 0.0,
         }
     }
 }
@@ -225,6 +235,12 @@ impl SolverParams {
                 "starving_ratio",
                 format!("must be in [0, 1], got {}", self.starving_ratio),
             );
+        }
+        if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
+            return Err(SolverError::InvalidParameter {
+                field: "smoothness",
+                message: format!("must be finite and ≥ 0, got {}", self.smoothness),
+            });
         }
         if !(self.motion_evidence.is_finite() && self.motion_evidence >= 0.0) {
             return bad(

@@ -25,10 +25,19 @@ pub(crate) struct Problem<'a> {
     pub log_vol_obs: Vec<Real>,
     /// `log |V|`.
     pub log_v: Real,
+    /// The welded surface graph (empty unless the smoothness term is on): vertex v's
+    /// neighbours are `neighbours[offsets[v]..offsets[v + 1]]`.
+    pub offsets: Vec<u32>,
+    pub neighbours: Vec<u32>,
 }
 
 impl<'a> Problem<'a> {
-    pub fn new(x: &'a [Vec3], frames: &'a [Frame], params: &'a SolverParams) -> Self {
+    pub fn new(
+        x: &'a [Vec3],
+        triangles: &[[u32; 3]],
+        frames: &'a [Frame],
+        params: &'a SolverParams,
+    ) -> Self {
         let reference = Aabb::from_points(x);
         let diag = reference.diagonal();
         // NOTE: the outlier densities only have to be finite and fixed. The paper uses one
@@ -51,7 +60,62 @@ impl<'a> Problem<'a> {
             log_vol_ref,
             log_vol_obs,
             log_v: (x.len() as Real).ln(),
+            offsets: Vec::new(),
+            neighbours: Vec::new(),
         }
+        .with_surface_graph(triangles)
+    }
+
+    /// Builds the welded surface graph when the smoothness term is on: vertices at the
+    /// same position are one node (each copy's neighbours are the union of the copies'),
+    /// edges come from the triangles.
+    fn with_surface_graph(mut self, triangles: &[[u32; 3]]) -> Self {
+        if !(self.params.smoothness > 0.0) {
+            return self;
+        }
+        let n = self.x.len();
+        let mut weld: std::collections::HashMap<[u64; 3], u32> = Default::default();
+        let node: Vec<u32> = self
+            .x
+            .iter()
+            .map(|p| {
+                let key = [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+                let next = weld.len() as u32;
+                *weld.entry(key).or_insert(next)
+            })
+            .collect();
+        let mut edges: Vec<(u32, u32)> = Vec::with_capacity(triangles.len() * 6);
+        for t in triangles {
+            for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
+                let (a, b) = (node[a as usize], node[b as usize]);
+                if a != b {
+                    edges.push((a, b));
+                    edges.push((b, a));
+                }
+            }
+        }
+        edges.sort_unstable();
+        edges.dedup();
+        // Node adjacency, then every vertex gets its node's neighbours' vertices.
+        let nodes = weld.len();
+        let mut members: Vec<Vec<u32>> = vec![Vec::new(); nodes];
+        for (v, &m) in node.iter().enumerate() {
+            members[m as usize].push(v as u32);
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut neighbours = Vec::new();
+        for v in 0..n {
+            offsets.push(neighbours.len() as u32);
+            let m = node[v];
+            let start = edges.partition_point(|e| e.0 < m);
+            for &(_, u) in edges[start..].iter().take_while(|e| e.0 == m) {
+                neighbours.extend_from_slice(&members[u as usize]);
+            }
+        }
+        offsets.push(neighbours.len() as u32);
+        self.offsets = offsets;
+        self.neighbours = neighbours;
+        self
     }
 
     /// σ floor, squared.

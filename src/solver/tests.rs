@@ -118,7 +118,7 @@ fn both_e_steps(
             fetch: 40,
             ..small_params()
         };
-        let prob = Problem::new(&mesh.vertices, frames, &params);
+        let prob = Problem::new(&mesh.vertices, &mesh.triangles, frames, &params);
         let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(3));
         // A σ comparable to the vertex spacing: the sparse tables must then hold almost
         // all of the mass.

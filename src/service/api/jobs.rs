@@ -130,6 +130,9 @@ pub struct ParamsDoc {
     /// Weight of the per-vertex motion evidence (default 3; 0 disables it).
     #[schema(minimum = 0)]
     motion_evidence: Option<f64>,
+    /// Weight of the surface smoothness (Potts) term on β (default 0: off).
+    #[schema(minimum = 0)]
+    smoothness: Option<f64>,
 }
 
 /// A job submission.
