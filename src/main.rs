@@ -19,7 +19,7 @@ use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use rigidity::evaluation::evaluate;
 use rigidity::solver::{Silent, SolverParams, solve};
-use rigidity::synth::{SynthOptions, cylinder, dancer};
+use rigidity::synth::{cylinder, dancer};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -57,24 +57,9 @@ struct EvaluateArgs {
     /// Sliding window W.
     #[arg(long, default_value_t = 3)]
     window: usize,
-    /// Point noise, fraction of the diagonal.
-    #[arg(long, default_value_t = 0.0)]
-    noise: f64,
-    /// Fraction of each frame's points that are outliers.
-    #[arg(long, default_value_t = 0.0)]
-    outliers: f64,
-    /// Fraction of the vertices observed per frame.
-    #[arg(long, default_value_t = 1.0)]
-    keep: f64,
-    /// Exact number of inlier points per frame.
-    #[arg(long)]
-    points: Option<usize>,
-    /// Sample points on the surface instead of at vertices.
-    #[arg(long)]
-    surface: bool,
-    /// Seed of the data and of the solver.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// How the poses are observed; `--seed` also seeds the solver.
+    #[command(flatten)]
+    observation: cli::synth::ObservationArgs,
     /// Only the first N frames.
     #[arg(long)]
     frames: Option<usize>,
@@ -134,18 +119,7 @@ fn main() -> anyhow::Result<()> {
 }
 
 fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
-    let opts = SynthOptions {
-        noise: a.noise,
-        outliers: a.outliers,
-        keep: a.keep,
-        points_per_frame: a.points,
-        surface_sampling: a.surface,
-        seed: a.seed,
-        ..SynthOptions::default()
-    };
-    if !((0.0..1.0).contains(&a.outliers) && a.keep > 0.0 && a.keep <= 1.0) {
-        bail!("--outliers must be in [0, 1) and --keep in (0, 1]");
-    }
+    let opts = a.observation.options()?;
     let mut seq = match a.dataset.as_str() {
         "cylinder" => cylinder(&opts),
         "dancer" => dancer(&opts),
@@ -158,7 +132,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
     let params = SolverParams {
         clusters: a.clusters,
         window: a.window,
-        seed: a.seed,
+        seed: a.observation.seed,
         neighbors: a.neighbors.unwrap_or(d.neighbors),
         fetch: a.fetch.unwrap_or(d.fetch),
         starving_ratio: a.starving.unwrap_or(d.starving_ratio),

@@ -28,6 +28,14 @@ pub struct SynthArgs {
     /// `gltf`: frames per second at which the clip is sampled.
     #[arg(long, default_value_t = 30.0)]
     pub fps: f64,
+    /// How the poses are observed.
+    #[command(flatten)]
+    pub observation: ObservationArgs,
+}
+
+/// How a synthetic sequence's true poses are observed (shared by `synth` and `evaluate`).
+#[derive(clap::Args, Debug)]
+pub struct ObservationArgs {
     /// Point noise, standard deviation as a fraction of the diagonal.
     #[arg(long, default_value_t = 0.0)]
     pub noise: f64,
@@ -48,20 +56,31 @@ pub struct SynthArgs {
     pub seed: u64,
 }
 
+impl ObservationArgs {
+    /// The options, checked.
+    pub fn options(&self) -> anyhow::Result<SynthOptions> {
+        if !((0.0..1.0).contains(&self.outliers)
+            && self.keep > 0.0
+            && self.keep <= 1.0
+            && self.noise >= 0.0)
+        {
+            bail!("--outliers must be in [0, 1), --keep in (0, 1] and --noise ≥ 0");
+        }
+        Ok(SynthOptions {
+            noise: self.noise,
+            outliers: self.outliers,
+            keep: self.keep,
+            points_per_frame: self.points,
+            surface_sampling: self.surface,
+            seed: self.seed,
+            ..SynthOptions::default()
+        })
+    }
+}
+
 /// Runs `rigidity synth`.
 pub fn run(a: &SynthArgs) -> anyhow::Result<()> {
-    if !((0.0..1.0).contains(&a.outliers) && a.keep > 0.0 && a.keep <= 1.0 && a.noise >= 0.0) {
-        bail!("--outliers must be in [0, 1), --keep in (0, 1] and --noise ≥ 0");
-    }
-    let opts = SynthOptions {
-        noise: a.noise,
-        outliers: a.outliers,
-        keep: a.keep,
-        points_per_frame: a.points,
-        surface_sampling: a.surface,
-        seed: a.seed,
-        ..SynthOptions::default()
-    };
+    let opts = a.observation.options()?;
     let sequence = match a.dataset.as_str() {
         "cylinder" => cylinder(&opts),
         "dancer" => dancer(&opts),
