@@ -18,7 +18,11 @@ LIMIT=${3:-600}
 command -v st >/dev/null || { echo "schemathesis is required: pip install schemathesis" >&2; exit 1; }
 TMP=$(mktemp -d)
 OUT="$TMP/server.out"
-RIGIDITY_LOG=warn "$BIN" serve --bind 127.0.0.1:0 --database "$TMP/st.sqlite3" --workers 1 >"$OUT" &
+# The spec declares bearer auth on every /v1 route: serve with a key and give it to
+# Schemathesis, whose auth checks then send none or a wrong one and expect 401.
+KEY="st-$(od -An -tx1 -N16 /dev/urandom | tr -d ' \n')"
+RIGIDITY_API_KEYS="schemathesis:$KEY" RIGIDITY_LOG=warn \
+  "$BIN" serve --bind 127.0.0.1:0 --database "$TMP/st.sqlite3" --workers 1 >"$OUT" &
 PID=$!
 trap 'kill "$PID" 2>/dev/null || true; wait "$PID" 2>/dev/null || true; rm -rf "$TMP"' EXIT
 for _ in $(seq 1 100); do
@@ -30,5 +34,6 @@ URL=$(sed -n 's/^listening on //p' "$OUT" | head -n 1)
 echo "== schemathesis against $URL"
 PYTHONPATH="$PWD/scripts${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=st_hooks \
   timeout "$LIMIT" st run "$URL/openapi.json" --url "$URL" --checks all \
+  --header "Authorization: Bearer $KEY" \
   --exclude-checks positive_data_acceptance \
   --max-examples "$EXAMPLES" --request-timeout 30 --generation-deterministic
