@@ -1,11 +1,15 @@
 //! The GLB files rigidity writes pass the Khronos glTF-Validator with no error and no
 //! warning.
 //!
-//! Needs Node.js and the validator package: `npm ci --prefix tools/gltf-validator`.
-//! Without them these tests fail (they never pass silently).
+//! Needs Node.js and npm: the validator package is installed on first use
+//! (`npm ci --prefix tools/gltf-validator`). Without them these tests fail (they never pass
+//! silently).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+#[path = "support/validator_tool.rs"]
+mod validator_tool;
 
 use rigidity::io::skinned::{write_mesh_glb, write_skinned_glb};
 use rigidity::solver::{Silent, SolverOutput, SolverParams, solve};
@@ -15,7 +19,7 @@ const INSTALL: &str = "install it with `npm ci --prefix tools/gltf-validator` \
                        (Node.js 18 or newer required)";
 
 fn tool_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/gltf-validator")
+    validator_tool::validator_dir()
 }
 
 /// A fresh directory under the system temp dir, unique to this process and test.
@@ -32,11 +36,6 @@ fn scratch_dir(test: &str) -> PathBuf {
 /// Runs `validate.mjs` on the files; returns whether it succeeded and what it printed.
 fn run_validator(test: &str, files: &[(&str, Vec<u8>)]) -> (bool, String) {
     let tool = tool_dir();
-    assert!(
-        tool.join("node_modules/gltf-validator").is_dir(),
-        "the glTF validator is not installed in {}: {INSTALL}",
-        tool.display()
-    );
     let dir = scratch_dir(test);
     let paths: Vec<PathBuf> = files
         .iter()

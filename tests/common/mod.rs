@@ -3,6 +3,9 @@
 
 #![allow(dead_code)]
 
+#[path = "../support/validator_tool.rs"]
+mod validator_tool;
+
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -253,11 +256,7 @@ pub fn error_locations(problem: &Value) -> Vec<String> {
 
 /// Runs the Khronos validator on a GLB; panics with its report when it is not clean.
 pub fn assert_valid_glb(name: &str, bytes: &[u8]) {
-    let tool = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/gltf-validator");
-    assert!(
-        tool.join("node_modules/gltf-validator").is_dir(),
-        "the glTF validator is not installed: npm ci --prefix tools/gltf-validator"
-    );
+    let tool = validator_tool::validator_dir();
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join(name);
     std::fs::write(&path, bytes).expect("write GLB");
