@@ -595,14 +595,8 @@ async fn hostile_requests_get_problem_json_and_the_server_survives() {
         assert_eq!(r.status().as_u16(), 201, "{name}");
         let m: Value = r.json().await.unwrap();
         assert_eq!(m["name"], name);
-        let got: Value = alice
-            .get(s.url(&format!("/v1/meshes/{}", m["id"].as_str().unwrap())))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let got: Value =
+            json_of(alice.get(s.url(&format!("/v1/meshes/{}", m["id"].as_str().unwrap())))).await;
         assert_eq!(got["name"], name);
         let r = alice
             .post(s.url("/v1/sequences"))

@@ -93,23 +93,9 @@ async fn keys_guard_v1_and_owners_see_only_their_own() {
         assert_eq!(r.status().as_u16(), 200, "alice GET {path}");
     }
     for path in ["/v1/meshes", "/v1/sequences", "/v1/jobs"] {
-        let mine: Value = alice
-            .get(s.url(path))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let mine: Value = json_of(alice.get(s.url(path))).await;
         assert_eq!(mine["items"].as_array().unwrap().len(), 1, "alice {path}");
-        let theirs: Value = bob
-            .get(s.url(path))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let theirs: Value = json_of(bob.get(s.url(path))).await;
         assert_eq!(theirs["items"], json!([]), "bob {path}");
     }
     let r = bob

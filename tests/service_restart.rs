@@ -57,14 +57,8 @@ async fn killed_server_resumes_the_running_job() {
     let quick = submit(&client, &base, &mesh_id, &seq_id, quick_params()).await;
     let quick_id = quick["id"].as_str().unwrap().to_string();
     wait_job(&client, &base, &quick_id, Duration::from_secs(60), is_final).await;
-    let quick_result: Value = client
-        .get(format!("{base}/v1/jobs/{quick_id}/result"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let quick_result: Value =
+        json_of(client.get(format!("{base}/v1/jobs/{quick_id}/result"))).await;
     let params =
         json!({"clusters": 3, "window": 2, "max_iterations": 60, "tolerance": 0.0, "seed": 1});
     let slow = submit(&client, &base, &mesh_id, &seq_id, params).await;
@@ -80,45 +74,17 @@ async fn killed_server_resumes_the_running_job() {
     let job = wait_job(&client, &base, &slow_id, Duration::from_secs(120), is_final).await;
     assert_eq!(job["status"], "succeeded", "{job}");
     assert_eq!(job["attempts"], 2, "claimed once by each process: {job}");
-    let result: Value = client
-        .get(format!("{base}/v1/jobs/{slow_id}/result"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let result: Value = json_of(client.get(format!("{base}/v1/jobs/{slow_id}/result"))).await;
     assert_eq!(
         result["frames"].as_array().unwrap().len(),
         data.frames.len()
     );
 
-    let mesh: Value = client
-        .get(format!("{base}/v1/meshes/{mesh_id}"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let mesh: Value = json_of(client.get(format!("{base}/v1/meshes/{mesh_id}"))).await;
     assert_eq!(mesh["vertex_count"], data.mesh.vertices.len());
-    let seq: Value = client
-        .get(format!("{base}/v1/sequences/{seq_id}"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let seq: Value = json_of(client.get(format!("{base}/v1/sequences/{seq_id}"))).await;
     assert_eq!(seq["frame_count"], data.frames.len());
-    let again: Value = client
-        .get(format!("{base}/v1/jobs/{quick_id}/result"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let again: Value = json_of(client.get(format!("{base}/v1/jobs/{quick_id}/result"))).await;
     assert_eq!(again, quick_result, "an earlier result is intact");
     second.kill().expect("stop the second server");
     second.wait().expect("reap it");

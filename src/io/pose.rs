@@ -546,26 +546,44 @@ impl SkinnedModel {
         }
     }
 
-    /// The rigid motion of `node` between two poses of clip `clip`: its world transform at
-    /// `to` composed with the inverse at `from`, with any scale or shear removed (the
-    /// closest rotation, by SVD).
-    pub fn node_motion(&self, clip: usize, node: usize, from: Real, to: Real) -> RigidTransform {
-        let a = self.node_worlds(clip, from)[node];
-        let b = self.node_worlds(clip, to)[node];
-        let m = b * a.try_inverse().unwrap_or_else(Matrix4::identity);
-        let linear: Matrix3<Real> = m.fixed_view::<3, 3>(0, 0).into();
-        let svd = linear.svd(true, true);
-        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-            return RigidTransform::identity();
-        };
-        let mut r = u * v_t;
-        if r.determinant() < 0.0 {
-            let mut u = u;
-            u.column_mut(2).neg_mut();
-            r = u * v_t;
-        }
-        RigidTransform::from_matrix(&r, m.fixed_view::<3, 1>(0, 3).into())
+    /// The rigid motion of each of `nodes` between two poses of clip `clip`: its world
+    /// transform at `to` composed with the inverse at `from`, with any scale or shear
+    /// removed (the closest rotation, by SVD). The hierarchy is composed once per pose.
+    pub fn node_motions(
+        &self,
+        clip: usize,
+        nodes: &[usize],
+        from: Real,
+        to: Real,
+    ) -> Vec<RigidTransform> {
+        let before = self.node_worlds(clip, from);
+        let after = self.node_worlds(clip, to);
+        nodes
+            .iter()
+            .map(|&n| {
+                closest_rigid(
+                    &(after[n] * before[n].try_inverse().unwrap_or_else(Matrix4::identity)),
+                )
+            })
+            .collect()
     }
+}
+
+/// The rigid transform closest to an affine one: the rotation nearest its linear part
+/// (by SVD, reflection-safe) and its translation.
+fn closest_rigid(m: &Matrix4<Real>) -> RigidTransform {
+    let linear: Matrix3<Real> = m.fixed_view::<3, 3>(0, 0).into();
+    let svd = linear.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return RigidTransform::identity();
+    };
+    let mut r = u * v_t;
+    if r.determinant() < 0.0 {
+        let mut u = u;
+        u.column_mut(2).neg_mut();
+        r = u * v_t;
+    }
+    RigidTransform::from_matrix(&r, m.fixed_view::<3, 1>(0, 3).into())
 }
 
 /// Decodes every animation's channels (morph-target weights skipped).

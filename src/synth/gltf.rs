@@ -42,12 +42,7 @@ pub fn from_gltf(
     let part_names = nodes.iter().map(|&n| model.node_name(n)).collect();
     let transforms = times
         .iter()
-        .map(|&t| {
-            nodes
-                .iter()
-                .map(|&n| model.node_motion(clip, n, times[0], t))
-                .collect()
-        })
+        .map(|&t| model.node_motions(clip, &nodes, times[0], t))
         .collect();
     let mesh = Mesh {
         vertices: positions[0].clone(),

@@ -254,6 +254,18 @@ pub fn error_locations(problem: &Value) -> Vec<String> {
         .unwrap_or_default()
 }
 
+/// Sends a request and parses its body as JSON (for clients other than a
+/// [`TestServer`]'s own, e.g. with another API key or after a restart).
+pub async fn json_of(request: reqwest::RequestBuilder) -> Value {
+    request
+        .send()
+        .await
+        .expect("request sent")
+        .json()
+        .await
+        .expect("JSON body")
+}
+
 /// Runs the Khronos validator on a GLB; panics with its report when it is not clean.
 pub fn assert_valid_glb(name: &str, bytes: &[u8]) {
     let tool = validator_tool::validator_dir();
