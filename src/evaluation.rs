@@ -7,8 +7,8 @@ use serde::Serialize;
 
 use crate::geometry::{Mesh, Real, RigidTransform, Vec3};
 use crate::metrics::{
-    PrecisionRecall, SurfaceDistance, adjusted_rand_index, part_purity, precision_recall,
-    rms_distance,
+    PrecisionRecall, SurfaceDistance, adjusted_rand_index, part_composition, part_purity,
+    precision_recall, rms_distance,
 };
 use crate::solver::SolverOutput;
 use crate::synth::{GroundTruth, SynthSequence};
@@ -46,6 +46,8 @@ pub struct Evaluation {
     /// For every learned part with vertices: the fraction of them inside its majority
     /// true part.
     pub purity: Vec<(usize, f64)>,
+    /// For every learned part with vertices: its vertex count per true part, largest first.
+    pub composition: Vec<(usize, Vec<(usize, usize)>)>,
     /// Per processed frame.
     pub frames: Vec<FrameScore>,
     /// Outlier precision and recall pooled over all frames.
@@ -184,6 +186,7 @@ pub fn evaluate_frames<'a>(
     Evaluation {
         ari: adjusted_rand_index(labels, &truth.labels),
         purity: part_purity(labels, &truth.labels),
+        composition: part_composition(labels, &truth.labels),
         frames,
         outliers: precision_recall(&all_pred, &all_true),
     }

@@ -96,6 +96,18 @@ struct EvaluateArgs {
     /// Weight of the surface smoothness (Potts) term on β (0: off).
     #[arg(long)]
     smoothness: Option<f64>,
+    /// Split a part whose RMS residual exceeds this multiple of the median part's (0: off).
+    #[arg(long)]
+    split_ratio: Option<f64>,
+    /// Parts that never moved further apart than this fraction of the diagonal may merge.
+    #[arg(long)]
+    merge_distance: Option<f64>,
+    /// Weight of the spatial Gaussians in the segmentation (1: the paper's model).
+    #[arg(long)]
+    spatial_weight: Option<f64>,
+    /// Weight of the prior on each part's motion towards the previous frame's (0: off).
+    #[arg(long)]
+    motion_prior: Option<f64>,
     /// Start each frame from a constant-velocity prediction.
     #[arg(long)]
     predict: bool,
@@ -146,6 +158,10 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         tolerance: a.tolerance.unwrap_or(d.tolerance),
         motion_evidence: a.evidence.unwrap_or(d.motion_evidence),
         smoothness: a.smoothness.unwrap_or(d.smoothness),
+        split_ratio: a.split_ratio.unwrap_or(d.split_ratio),
+        merge_distance: a.merge_distance.unwrap_or(d.merge_distance),
+        spatial_weight: a.spatial_weight.unwrap_or(d.spatial_weight),
+        motion_prior: a.motion_prior.unwrap_or(d.motion_prior),
         ..d
     };
     let start = Instant::now();
@@ -171,6 +187,13 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         .map(|(l, p)| format!("{l}:{p:.3}"))
         .collect();
     println!("purity of each learned part: {}", purity.join(" "));
+    for (part, counts) in &eval.composition {
+        let counts: Vec<String> = counts.iter().map(|(t, n)| format!("{n}×{t}")).collect();
+        println!(
+            "  part {part:>2}: {} (vertices × true part)",
+            counts.join(" ")
+        );
+    }
     if let Some(path) = &a.json {
         let json = serde_json::to_string_pretty(&eval)?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;

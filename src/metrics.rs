@@ -344,6 +344,32 @@ pub fn precision_recall(predicted: &[bool], truth: &[bool]) -> PrecisionRecall {
     }
 }
 
+/// For each predicted label that has items, in increasing label order: how many of its items
+/// carry each true label, largest count first (ties by label).
+///
+/// # Panics
+///
+/// If the lengths differ.
+pub fn part_composition(predicted: &[usize], truth: &[usize]) -> Vec<(usize, Vec<(usize, usize)>)> {
+    assert_eq!(
+        predicted.len(),
+        truth.len(),
+        "labelings of different lengths"
+    );
+    let mut table: BTreeMap<usize, BTreeMap<usize, usize>> = BTreeMap::new();
+    for (&p, &t) in predicted.iter().zip(truth) {
+        *table.entry(p).or_default().entry(t).or_default() += 1;
+    }
+    table
+        .into_iter()
+        .map(|(label, counts)| {
+            let mut counts: Vec<(usize, usize)> = counts.into_iter().collect();
+            counts.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+            (label, counts)
+        })
+        .collect()
+}
+
 /// For each predicted label that has items, in increasing label order: the fraction of its
 /// items that carry its most common true label (1 = the part lies inside one true part).
 ///

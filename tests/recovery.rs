@@ -3,7 +3,7 @@
 //! reference bounding-box diagonal.
 
 use rigidity::evaluation::{Evaluation, evaluate};
-use rigidity::solver::{Silent, SolverParams, solve};
+use rigidity::solver::{PartEvent, PartEventKind, Silent, SolverParams, solve};
 use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
 
 fn run(sequence: &SynthSequence, params: &SolverParams) -> Evaluation {
@@ -116,12 +116,11 @@ fn cylinder_with_k6_over_estimate_keeps_parts_inside_segments() {
     );
 }
 
-fn dancer_tracked_over_all_frames(clusters: usize) {
-    // The paper lost its dancer at frame 120. NOTE: seed 1 at K=13 and K=15 (W=2) is
-    // tracked over all 200 frames, as are W=1 and W=3 and K=15 with seeds 2 and 3; K=13
-    // with seed 2 still fails at frame 47 and K=10 (below the 13 true parts) at 40.
+/// The dancer at seed `seed` with K = `clusters`, W = 2: no tracking failure over the 200
+/// frames and a worst soft error within `max_soft`; returns the part events.
+fn dancer_tracked_over_all_frames(clusters: usize, seed: u64, max_soft: f64) -> Vec<PartEvent> {
     let seq = dancer(&SynthOptions {
-        seed: 1,
+        seed,
         points_per_frame: Some(1000),
         ..SynthOptions::default()
     });
@@ -129,24 +128,48 @@ fn dancer_tracked_over_all_frames(clusters: usize) {
     let params = SolverParams {
         clusters,
         window: 2,
-        seed: 1,
+        seed,
         ..SolverParams::default()
     };
-    let eval = run(&seq, &params);
+    let out = solve(&seq.mesh, &seq.frames, &params, &mut Silent).expect("solves");
+    let eval = evaluate(&seq, &out);
+    println!("{}", eval.table());
     assert_eq!(
         eval.first_failure(),
         None,
         "max soft {:.3}%",
         100.0 * eval.max_soft()
     );
+    assert!(
+        eval.max_soft() <= max_soft,
+        "max soft {:.3}%",
+        100.0 * eval.max_soft()
+    );
+    out.events
 }
 
+// The paper lost its dancer at frame 120. Measured with the split and merge moves (seed 1):
+// K=13 max soft 1.42 %, K=15 1.18 %; without them (`split_ratio: 0`) 3.54 % and 3.73 %.
 #[test]
 fn dancer_k13_is_tracked_over_all_200_frames() {
-    dancer_tracked_over_all_frames(13);
+    dancer_tracked_over_all_frames(13, 1, 0.02);
+}
+
+// Seed 2 at K=13 was a tracking failure (5.6 % at frame 47) before the moves: its forearms
+// were learned with the upper arms, and no part could follow the elbows. A split repairs it
+// (max soft 2.28 %).
+#[test]
+fn dancer_k13_seed2_is_tracked_once_a_part_is_split() {
+    let events = dancer_tracked_over_all_frames(13, 2, 0.03);
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e.kind, PartEventKind::Split { .. })),
+        "events: {events:?}"
+    );
 }
 
 #[test]
 fn dancer_k15_is_tracked_over_all_200_frames() {
-    dancer_tracked_over_all_frames(15);
+    dancer_tracked_over_all_frames(15, 1, 0.025);
 }

@@ -56,6 +56,7 @@ impl Spatial {
         let v_count = prob.x.len();
         let mut a = vec![0.0; v_count * k];
         let mut beta = vec![0.0; v_count * k];
+        let spatial_weight = prob.params.spatial_weight;
         let lse: Vec<Real> = a
             .par_chunks_mut(k)
             .zip(beta.par_chunks_mut(k))
@@ -67,7 +68,7 @@ impl Spatial {
                     a_row[j] = if model.retired[j] {
                         Real::NEG_INFINITY
                     } else {
-                        model.log_pi[j] + model.gauss[j].log_density(x) + e_row[j]
+                        model.log_pi[j] + spatial_weight * model.gauss[j].log_density(x) + e_row[j]
                     };
                 }
                 let l = log_sum_exp(a_row.iter().copied());

@@ -62,6 +62,12 @@
 //! - A part whose mass `N_k` collapses is re-seeded where the fit is worst, and
 //!   retired (reported in [`SolverOutput::events`]) after
 //!   [`MAX_RESEEDS`] re-seeds.
+//! - Split and merge moves after each frame's EM (`moves.rs`, [`SolverParams::split_ratio`]):
+//!   a part that one rigid motion no longer explains (an upper arm and forearm learned as
+//!   one part while the elbow was straight) is split — by a two-motion fit of its pairs,
+//!   or, when the frame calls the region's observations outliers, by registering the
+//!   region's unobserved vertices onto them — into a free slot, freed by merging the two
+//!   parts whose motions stayed closest over the whole sequence so far.
 //! - π is normalised by `Σ_j N_j`; Procrustes is reflection-safe; σ² divides by `3 Σ γ`;
 //!   Σ_k has a ridge; α stays in `[1e-6, 1 − 1e-6]`.
 //! - The outlier class uses one volume for the reference space and, per frame, the box
@@ -71,7 +77,9 @@
 //!   coarse scale before correspondences sharpen (it keeps short tube-like parts from
 //!   locking into a spin).
 //! - Optional, off by default (measured, not better on our data): a constant-velocity
-//!   start (`motion_prediction`).
+//!   start (`motion_prediction`), a Potts term on β along the surface (`smoothness`), a
+//!   weaker spatial prior (`spatial_weight`) and a prior of each part's motion towards the
+//!   previous frame's (`motion_prior`).
 //!
 //! ## Speed
 //!
@@ -90,6 +98,7 @@
 //! or N threads.
 
 mod estep;
+mod moves;
 mod mstep;
 mod output;
 mod params;

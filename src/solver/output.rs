@@ -67,6 +67,19 @@ pub enum PartEventKind {
     },
     /// Its weight collapsed once too often; it was taken out of the model.
     Retired,
+    /// It had moved with part `into` all along and was merged into it, freeing its slot.
+    Merged {
+        /// The part that took it over.
+        into: usize,
+    },
+    /// It was split off part `from`, whose observations two rigid motions explain far
+    /// better than one; it took `vertices` of `from`'s observed vertices.
+    Split {
+        /// The part split.
+        from: usize,
+        /// Observed vertices that went to the new part.
+        vertices: usize,
+    },
 }
 
 /// The result for one processed frame.

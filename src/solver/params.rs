@@ -101,6 +101,32 @@ pub struct SolverParams {
     /// surface. Vertices at the same position (glTF splits them at seams) are welded
     /// first. Default 0: off (the paper's model).
     pub smoothness: Real,
+    /// Split and merge moves (issue 6; see `moves.rs`), after each frame's EM: a part is
+    /// split when its RMS residual over the window exceeds this multiple of the median
+    /// part's and two rigid motions explain its pairs far better than one, or when it
+    /// carries a region where the newest frame has no observations while observations it
+    /// calls outliers appear that the region, registered rigidly, explains (an upper arm
+    /// and forearm learned as one part, once the elbow bends). The new part takes a free
+    /// slot: a retired part, or one merged into the part it moved with most closely over
+    /// the whole sequence so far (within `merge_distance`). Default 3: on the dancer
+    /// (K=13, seed 1) the worst soft error fell from 3.54 % to 1.42 % of the diagonal, and
+    /// seed 2's tracking failure (5.6 %) went away (2.3 %). 0 disables the moves (the
+    /// paper's model).
+    pub split_ratio: Real,
+    /// Two parts whose motions never carried a region further apart than this fraction
+    /// of the diagonal (RMS over the region) may be merged to free a slot for a split.
+    /// Default 0.05: at 0.01 no pair of the dancer's learned parts ever qualified.
+    pub merge_distance: Real,
+    /// Weight of the spatial Gaussians' log-density in `a_v(k)` (1: the paper's model).
+    /// Below 1 the Gaussians become a weak prior and β follows the motion evidence more.
+    pub spatial_weight: Real,
+    /// Weight of a prior on every part's transform towards the previous frame's, relative
+    /// to the part's observation mass in the frame: seven points standing for the part's
+    /// region (mean and ±1 standard deviation on each principal axis of its Gaussian)
+    /// enter its weighted Procrustes as extra pairs onto their predicted positions, so the
+    /// M-step keeps its closed form. It stops parts that are symmetric about an axis from
+    /// spinning or sliding freely. 0 disables it (the paper's model).
+    pub motion_prior: Real,
 }
 
 /// Mean-field sweeps of the smoothness term per E-step.
@@ -129,6 +155,10 @@ impl Default for SolverParams {
             search: CandidateSearch::KdTree,
             motion_evidence: 3.0,
             smoothness: 0.0,
+            split_ratio: 3.0,
+            merge_distance: 0.05,
+            spatial_weight: 1.0,
+            motion_prior: 0.0,
         }
     }
 }
@@ -246,6 +276,30 @@ impl SolverParams {
             return bad(
                 "motion_evidence",
                 format!("must be finite and ≥ 0, got {}", self.motion_evidence),
+            );
+        }
+        if !(self.split_ratio.is_finite() && (self.split_ratio == 0.0 || self.split_ratio > 1.0)) {
+            return bad(
+                "split_ratio",
+                format!("must be 0 (off) or above 1, got {}", self.split_ratio),
+            );
+        }
+        if !(self.motion_prior.is_finite() && self.motion_prior >= 0.0) {
+            return bad(
+                "motion_prior",
+                format!("must be finite and ≥ 0, got {}", self.motion_prior),
+            );
+        }
+        if !(self.spatial_weight.is_finite() && self.spatial_weight > 0.0) {
+            return bad(
+                "spatial_weight",
+                format!("must be finite and above 0, got {}", self.spatial_weight),
+            );
+        }
+        if !(self.merge_distance.is_finite() && self.merge_distance >= 0.0) {
+            return bad(
+                "merge_distance",
+                format!("must be finite and ≥ 0, got {}", self.merge_distance),
             );
         }
         Ok(())

@@ -12,6 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
+use super::moves::{merge, plan_birth, plan_merge, plan_split, record_disagreement, split};
 use super::mstep::{DEAD_MASS, m_step};
 use super::output::{
     FrameResult, PartEvent, PartEventKind, PartModel, PartStatus, SolverOutput, StopReason,
@@ -50,6 +51,7 @@ pub(crate) fn initial_model(prob: &Problem, rng: &mut ChaCha8Rng) -> Model {
         retired: vec![false; k],
         reseeds: vec![0; k],
         evidence: vec![0.0; prob.x.len() * k],
+        disagreement: vec![0.0; k * k],
     }
 }
 
@@ -113,6 +115,7 @@ pub(crate) fn run(
             let (fin, gamma) = finalize(prob, &model, &leaving);
             finalized[leaving.ordinal] = Some(fin);
             accumulate_evidence(prob, &mut model, &leaving, &gamma);
+            record_disagreement(prob, &mut model, &leaving.transforms);
         }
         window.push_back(WindowFrame {
             index,
@@ -128,64 +131,84 @@ pub(crate) fn run(
 
         let mut trace = Vec::with_capacity(params.max_iterations);
         let mut stop_reason = StopReason::MaxIterations;
-        for iteration in 0..params.max_iterations {
-            let spatial = Spatial::compute(prob, &model);
-            // The window's frames in parallel too: fewer, larger parallel regions keep
-            // both threads busy when the solver itself runs on a pool thread.
-            let gammas: Vec<Gamma> = window
-                .par_iter()
-                .zip(caches.par_iter_mut())
-                .map(|(f, c)| e_step_frame(prob, &model, &spatial, f, Some(c)))
-                .collect();
-            let ll = spatial.log_likelihood + gammas.iter().map(|g| g.log_likelihood).sum::<Real>();
-            trace.push(ll);
-            let progress = Progress {
-                frame_index: index,
-                frames_done: ordinal,
-                frames_total: total,
-                iteration: iteration + 1,
-                log_likelihood: ll,
-            };
-            if observer.on_iteration(&progress) == Control::Cancel {
-                return Err(SolverError::Cancelled {
-                    frame: index,
-                    iteration: iteration + 1,
-                });
-            }
-            if iteration > 0 {
-                let prev = trace[trace.len() - 2];
-                let change = ((ll - prev) / prev.abs().max(Real::MIN_POSITIVE)).abs();
-                if change < params.tolerance {
-                    stop_reason = StopReason::Converged { change };
-                    break;
+        // A split or merge after the frame's EM is followed by a second EM.
+        for pass in 0..2 {
+            let mut last_gammas = Vec::new();
+            for iteration in 0..params.max_iterations {
+                let spatial = Spatial::compute(prob, &model);
+                // The window's frames in parallel too: fewer, larger parallel regions keep
+                // both threads busy when the solver itself runs on a pool thread.
+                let gammas: Vec<Gamma> = window
+                    .par_iter()
+                    .zip(caches.par_iter_mut())
+                    .map(|(f, c)| e_step_frame(prob, &model, &spatial, f, Some(c)))
+                    .collect();
+                let ll =
+                    spatial.log_likelihood + gammas.iter().map(|g| g.log_likelihood).sum::<Real>();
+                trace.push(ll);
+                let progress = Progress {
+                    frame_index: index,
+                    frames_done: ordinal,
+                    frames_total: total,
+                    iteration: trace.len(),
+                    log_likelihood: ll,
+                };
+                if observer.on_iteration(&progress) == Control::Cancel {
+                    return Err(SolverError::Cancelled {
+                        frame: index,
+                        iteration: trace.len(),
+                    });
                 }
-            }
-            // σ may not fall below σ0 · annealing^iteration while the frame settles.
-            let annealed = reset * params.sigma_annealing.powi(2 * iteration as i32 + 2);
-            let report = m_step(
-                prob,
-                &mut model,
-                &spatial,
-                window.make_contiguous(),
-                &gammas,
-                annealed,
-            );
-            let reseeded = handle_dead_parts(
-                prob,
-                &mut model,
-                &spatial,
-                &mut window,
-                gammas.last().expect("window is not empty"),
-                &report.mass,
-                &mut rng,
-                &mut events,
-            );
-            // A re-seeded part is a copy of its owner: in the frames already final too,
-            // so that its history agrees with the motion evidence it inherits.
-            for (j, owner) in reseeded {
-                for f in finalized.iter_mut().flatten() {
-                    f.transforms[j] = f.transforms[owner];
+                if iteration > 0 {
+                    let prev = trace[trace.len() - 2];
+                    let change = ((ll - prev) / prev.abs().max(Real::MIN_POSITIVE)).abs();
+                    if change < params.tolerance {
+                        stop_reason = StopReason::Converged { change };
+                        last_gammas = gammas;
+                        break;
+                    }
                 }
+                // σ may not fall below σ0 · annealing^iteration while the frame settles
+                // (on the first pass only: a second pass starts from a settled frame).
+                let annealed = if pass == 0 {
+                    reset * params.sigma_annealing.powi(2 * iteration as i32 + 2)
+                } else {
+                    0.0
+                };
+                let report = m_step(
+                    prob,
+                    &mut model,
+                    &spatial,
+                    window.make_contiguous(),
+                    &gammas,
+                    annealed,
+                );
+                let reseeded = handle_dead_parts(
+                    prob,
+                    &mut model,
+                    &spatial,
+                    &mut window,
+                    gammas.last().expect("window is not empty"),
+                    &report.mass,
+                    &mut rng,
+                    &mut events,
+                );
+                // A re-seeded part is a copy of its owner: in the frames already final
+                // too, so that its history agrees with the motion evidence it inherits.
+                copy_history(&mut finalized, &reseeded);
+                last_gammas = gammas;
+            }
+            if pass > 0
+                || !part_moves(
+                    prob,
+                    &mut model,
+                    &mut window,
+                    &last_gammas,
+                    &mut finalized,
+                    &mut events,
+                )
+            {
+                break;
             }
         }
         runs[ordinal] = Some(EntryRun {
@@ -250,6 +273,74 @@ pub(crate) fn run(
         frames,
         events,
     })
+}
+
+/// Copies, in the frames already final, the transforms of each `(part, owner)` pair's
+/// owner to the part.
+fn copy_history(finalized: &mut [Option<Finalized>], copies: &[(usize, usize)]) {
+    for &(j, owner) in copies {
+        for f in finalized.iter_mut().flatten() {
+            f.transforms[j] = f.transforms[owner];
+        }
+    }
+}
+
+/// After a frame's EM: splits the part one rigid motion explains worst, into a retired
+/// slot or one freed by merging two parts that always moved together (`moves.rs`).
+/// Returns whether the model changed.
+fn part_moves(
+    prob: &Problem,
+    model: &mut Model,
+    window: &mut VecDeque<WindowFrame>,
+    gammas: &[Gamma],
+    finalized: &mut [Option<Finalized>],
+    events: &mut Vec<PartEvent>,
+) -> bool {
+    if gammas.len() != window.len() {
+        return false;
+    }
+    let plan = plan_split(prob, model, window.make_contiguous(), gammas).or_else(|| {
+        if prob.params.split_ratio <= 0.0 {
+            return None;
+        }
+        let spatial = Spatial::compute(prob, model);
+        let best: Vec<usize> = spatial.beta.chunks(prob.k).map(argmax).collect();
+        plan_birth(prob, model, window.make_contiguous(), gammas, &best)
+    });
+    let Some(plan) = plan else {
+        return false;
+    };
+    let frame = window.back().expect("window is not empty").index;
+    let (child, merged) = match (0..prob.k).find(|j| model.retired[*j]) {
+        Some(free) => (free, false),
+        None => {
+            let Some((into, from)) = plan_merge(prob, model, window.make_contiguous(), plan.part)
+            else {
+                return false;
+            };
+            merge(prob, model, into, from);
+            events.push(PartEvent {
+                frame,
+                part: from,
+                kind: PartEventKind::Merged { into },
+            });
+            (from, true)
+        }
+    };
+    if !split(prob, model, window.make_contiguous(), &plan, child) {
+        // A merge alone still changed the model.
+        return merged;
+    }
+    copy_history(finalized, &[(child, plan.part)]);
+    events.push(PartEvent {
+        frame,
+        part: child,
+        kind: PartEventKind::Split {
+            from: plan.part,
+            vertices: plan.leave.len(),
+        },
+    });
+    true
 }
 
 /// Constant-velocity start of a frame entering the window:
@@ -452,6 +543,12 @@ fn handle_dead_parts(
             for row in model.evidence.chunks_mut(k) {
                 row[j] = row[owner];
             }
+            for x in 0..k {
+                model.disagreement[j * k + x] = model.disagreement[owner * k + x];
+                model.disagreement[x * k + j] = model.disagreement[x * k + owner];
+            }
+            model.disagreement[j * k + owner] = 0.0;
+            model.disagreement[owner * k + j] = 0.0;
             model.reseeds[j] += 1;
             reseeded.push((j, owner));
             events.push(PartEvent {

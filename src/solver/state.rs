@@ -150,6 +150,10 @@ pub(crate) struct Model {
     /// Per-vertex motion evidence `E_v(k)`, row-major `V × K`, added to `a_v(k)`: how
     /// well part k's finalized transforms carried vertex v onto the observations.
     pub evidence: Vec<Real>,
+    /// `D[i·K + j]`: the largest mean squared displacement between part i's and part j's
+    /// motions over part j's region in the frames final so far (see
+    /// [`super::moves::record_disagreement`]).
+    pub disagreement: Vec<Real>,
 }
 
 /// A frame of the sliding window: its transforms `T_k^t` and outlier rate `α^t`.

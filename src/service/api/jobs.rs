@@ -133,6 +133,21 @@ pub struct ParamsDoc {
     /// Weight of the surface smoothness (Potts) term on β (default 0: off).
     #[schema(minimum = 0)]
     smoothness: Option<f64>,
+    /// Split and merge moves: a part whose RMS residual over the window exceeds this
+    /// multiple of the median part's, or that leaves a region the frame no longer sees
+    /// while outlier observations appear, is split into a free slot (default 3; 0: off).
+    #[schema(minimum = 0)]
+    split_ratio: Option<f64>,
+    /// Parts whose motions never carried a region further apart than this fraction of the
+    /// diagonal may merge to free a slot for a split (default 0.05).
+    #[schema(minimum = 0)]
+    merge_distance: Option<f64>,
+    /// Weight of the spatial Gaussians in the segmentation (default 1: the paper's model).
+    #[schema(exclusive_minimum = 0)]
+    spatial_weight: Option<f64>,
+    /// Weight of the prior on each part's motion towards the previous frame's (default 0: off).
+    #[schema(minimum = 0)]
+    motion_prior: Option<f64>,
 }
 
 /// A job submission.

@@ -1,0 +1,621 @@
+//! Split and merge moves on the parts (issue 6, "learning the number of parts").
+//!
+//! The spatial mixture fixes the segmentation early, while nothing moves yet: two true
+//! parts that move together in the first frames (an upper arm and its forearm) end up in
+//! one learned part, and other learned parts end up as fragments of one true part. Once
+//! the two start to move differently no single rigid motion explains that part, and EM
+//! cannot repair it: no other part tracks the second motion.
+//!
+//! After every frame's EM, [`plan_split`] looks for the part whose observations the model
+//! explains worst relative to the others (its RMS residual over the window at least
+//! [`super::SolverParams::split_ratio`] times the median part's) and fits *two* rigid
+//! motions to its pairs (a small k-means over motions, per vertex). If two motions explain
+//! them far better than one, the part is split: the badly fitted side goes to a free part
+//! slot — a retired part, or a part merged into another one it has always moved with
+//! ([`plan_merge`]: the largest displacement between the two parts' motions over the
+//! whole sequence so far stays within [`super::SolverParams::merge_distance`]).
+
+use super::estep::{Gamma, rotations};
+use super::procrustes::Moments;
+use super::spatial::{SpatialGaussian, log_sum_exp, weighted_gaussian};
+use super::state::{Model, Problem, WindowFrame};
+use crate::geometry::{Mat3, Real, RigidTransform, Vec3};
+
+/// Observation mass a part needs over the window before its residual is trusted.
+const MIN_PART_MASS: Real = 20.0;
+/// Vertices each side of a split needs.
+const MIN_SPLIT_VERTICES: usize = 8;
+/// Iterations of the two-motion fit.
+const SPLIT_ITERATIONS: usize = 10;
+/// Fraction of a part's vertices (the worst fitted) that start the second motion.
+const SPLIT_SEED_FRACTION: Real = 0.3;
+/// A split is made only when two motions leave at most this fraction of the one-motion
+/// residual.
+const SPLIT_GAIN: Real = 0.5;
+/// γ below which a pair is ignored by the two-motion fit.
+const MIN_PAIR_GAMMA: Real = 1e-3;
+
+/// `E_{X ~ N(μ, Σ)} ‖(R_a X + t_a) − (R_b X + t_b)‖²`: how far apart two motions carry a
+/// part's region.
+pub(crate) fn displacement2(a: &RigidTransform, b: &RigidTransform, g: &SpatialGaussian) -> Real {
+    let dr = a.matrix() - b.matrix();
+    let dm = dr * g.mean + a.translation - b.translation;
+    dm.norm_squared() + (dr * g.covariance * dr.transpose()).trace()
+}
+
+/// Folds one frame's transforms into the running maxima `D[i·K + j]` (part j's region
+/// carried by part i's motion instead of its own).
+pub(crate) fn record_disagreement(
+    prob: &Problem,
+    model: &mut Model,
+    transforms: &[RigidTransform],
+) {
+    let k = prob.k;
+    for j in 0..k {
+        if model.retired[j] {
+            continue;
+        }
+        for i in 0..k {
+            if i == j || model.retired[i] {
+                continue;
+            }
+            let d = displacement2(&transforms[i], &transforms[j], &model.gauss[j]);
+            let slot = &mut model.disagreement[i * k + j];
+            *slot = slot.max(d);
+        }
+    }
+}
+
+/// A part to split and how.
+pub(crate) struct SplitPlan {
+    /// The part split.
+    pub part: usize,
+    /// Vertices (with their γ mass over the window) staying with `part`.
+    pub keep: Vec<(usize, Real)>,
+    /// Vertices going to the new part.
+    pub leave: Vec<(usize, Real)>,
+    /// The new part's transform in every window frame.
+    pub transforms: Vec<RigidTransform>,
+    /// `part`'s refitted transform in every window frame.
+    pub kept_transforms: Vec<RigidTransform>,
+}
+
+/// One pair of the two-motion fit: vertex, observation, window frame, γ.
+struct Pair {
+    v: usize,
+    o: Vec3,
+    frame: usize,
+    g: Real,
+}
+
+/// Finds the part that one rigid motion explains worst and, if two motions explain it far
+/// better, how to split it. `gammas` are the window's last γ-tables.
+pub(crate) fn plan_split(
+    prob: &Problem,
+    model: &Model,
+    window: &[WindowFrame],
+    gammas: &[Gamma],
+) -> Option<SplitPlan> {
+    let k = prob.k;
+    let ratio = prob.params.split_ratio;
+    if ratio <= 0.0 {
+        return None;
+    }
+    // Residual and mass of every part over the window.
+    let mut residual = vec![0.0; k];
+    let mut mass = vec![0.0; k];
+    for (frame, gamma) in window.iter().zip(gammas) {
+        let rot = rotations(frame);
+        let points = &prob.frames[frame.index].points;
+        for (o, obs) in points.iter().enumerate() {
+            for ((v, j), g) in gamma.entries(o) {
+                let p = rot[j] * prob.x[v] + frame.transforms[j].translation;
+                residual[j] += g * (obs - p).norm_squared();
+                mass[j] += g;
+            }
+        }
+    }
+    let mut rms: Vec<(usize, Real)> = (0..k)
+        .filter(|j| !model.retired[*j] && mass[*j] >= MIN_PART_MASS)
+        .map(|j| (j, (residual[j] / (3.0 * mass[j])).sqrt()))
+        .collect();
+    if rms.len() < 2 {
+        return None;
+    }
+    let mut sorted: Vec<Real> = rms.iter().map(|r| r.1).collect();
+    sorted.sort_by(Real::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    // The residual must also stand out from the σ floor: exact data fits at the floor.
+    let floor = 3.0 * prob.sigma2_floor().sqrt();
+    rms.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    let (part, worst) = rms[0];
+    if !(worst > ratio * median.max(floor)) {
+        return None;
+    }
+    two_motions(prob, window, gammas, part)
+}
+
+/// Fits two rigid motions to part `part`'s pairs over the window: each vertex goes with
+/// the motion that explains its pairs better.
+fn two_motions(
+    prob: &Problem,
+    window: &[WindowFrame],
+    gammas: &[Gamma],
+    part: usize,
+) -> Option<SplitPlan> {
+    let mut pairs = Vec::new();
+    for (f, (frame, gamma)) in window.iter().zip(gammas).enumerate() {
+        let points = &prob.frames[frame.index].points;
+        for (o, obs) in points.iter().enumerate() {
+            for ((v, j), g) in gamma.entries(o) {
+                if j == part && g >= MIN_PAIR_GAMMA {
+                    pairs.push(Pair {
+                        v,
+                        o: *obs,
+                        frame: f,
+                        g,
+                    });
+                }
+            }
+        }
+    }
+    // Vertices with pairs, in increasing order, and each pair's vertex slot.
+    let mut vertices: Vec<usize> = pairs.iter().map(|p| p.v).collect();
+    vertices.sort_unstable();
+    vertices.dedup();
+    if vertices.len() < 2 * MIN_SPLIT_VERTICES {
+        return None;
+    }
+    let slot: Vec<usize> = pairs
+        .iter()
+        .map(|p| vertices.binary_search(&p.v).expect("listed"))
+        .collect();
+    let cost = |transforms: &[RigidTransform]| -> Vec<(Real, Real)> {
+        let mut per_vertex = vec![(0.0, 0.0); vertices.len()];
+        for (p, &s) in pairs.iter().zip(&slot) {
+            let t = &transforms[p.frame];
+            let d = p.o - (t.matrix() * prob.x[p.v] + t.translation);
+            per_vertex[s].0 += p.g * d.norm_squared();
+            per_vertex[s].1 += p.g;
+        }
+        per_vertex
+    };
+    let current: Vec<RigidTransform> = window.iter().map(|f| f.transforms[part]).collect();
+    let before = cost(&current);
+    let total_before: Real = before.iter().map(|c| c.0).sum();
+    if !(total_before > 0.0) {
+        return None;
+    }
+    // The worst-fitted vertices (by mean residual) start the second motion.
+    let mut order: Vec<usize> = (0..vertices.len()).collect();
+    let mean = |c: &(Real, Real)| c.0 / c.1.max(Real::MIN_POSITIVE);
+    order.sort_by(|a, b| {
+        mean(&before[*b])
+            .total_cmp(&mean(&before[*a]))
+            .then(a.cmp(b))
+    });
+    let seeds = ((vertices.len() as Real * SPLIT_SEED_FRACTION) as usize).max(MIN_SPLIT_VERTICES);
+    let mut second = vec![false; vertices.len()];
+    for &s in &order[..seeds] {
+        second[s] = true;
+    }
+    let fit = |side: bool, second: &[bool]| -> Option<Vec<RigidTransform>> {
+        let mut moments: Vec<Moments> = window
+            .iter()
+            .map(|f| Moments::new(Vec3::zeros(), f.transforms[part].translation))
+            .collect();
+        for (p, &s) in pairs.iter().zip(&slot) {
+            if second[s] == side {
+                moments[p.frame].add(p.g, &prob.x[p.v], &p.o);
+            }
+        }
+        // The newest frame must be fitted; older ones fall back on the part's motion.
+        let newest = window.len() - 1;
+        let mut out = Vec::with_capacity(window.len());
+        for (f, m) in moments.iter().enumerate() {
+            match m.solve(super::mstep::MIN_FIT_MASS) {
+                Some(t) => out.push(t),
+                None if f == newest => return None,
+                None => out.push(current[f]),
+            }
+        }
+        Some(out)
+    };
+    let (mut first_t, mut second_t) = (current.clone(), current.clone());
+    for _ in 0..SPLIT_ITERATIONS {
+        first_t = fit(false, &second)?;
+        second_t = fit(true, &second)?;
+        let a = cost(&first_t);
+        let b = cost(&second_t);
+        let next: Vec<bool> = a.iter().zip(&b).map(|(a, b)| b.0 < a.0).collect();
+        let changed = next != second;
+        second = next;
+        let n2 = second.iter().filter(|s| **s).count();
+        if n2 < MIN_SPLIT_VERTICES || vertices.len() - n2 < MIN_SPLIT_VERTICES {
+            return None;
+        }
+        if !changed {
+            break;
+        }
+    }
+    let a = cost(&first_t);
+    let b = cost(&second_t);
+    let total_after: Real = (0..vertices.len())
+        .map(|s| if second[s] { b[s].0 } else { a[s].0 })
+        .sum();
+    if !(total_after < SPLIT_GAIN * total_before) {
+        return None;
+    }
+    let mut keep = Vec::new();
+    let mut leave = Vec::new();
+    for (s, &v) in vertices.iter().enumerate() {
+        if second[s] {
+            leave.push((v, b[s].1));
+        } else {
+            keep.push((v, a[s].1));
+        }
+    }
+    // The larger side keeps the part (and its history).
+    if leave.len() > keep.len() {
+        std::mem::swap(&mut keep, &mut leave);
+        std::mem::swap(&mut first_t, &mut second_t);
+    }
+    Some(SplitPlan {
+        part,
+        keep,
+        leave,
+        transforms: second_t,
+        kept_transforms: first_t,
+    })
+}
+
+/// The pair `(into, from)` of active parts whose motions stayed closest over the sequence
+/// so far and the window (part `from`'s region carried by `into`'s motion), if within
+/// [`super::SolverParams::merge_distance`]; `exclude` takes part in neither role.
+pub(crate) fn plan_merge(
+    prob: &Problem,
+    model: &Model,
+    window: &[WindowFrame],
+    exclude: usize,
+) -> Option<(usize, usize)> {
+    let k = prob.k;
+    let limit2 = (prob.params.merge_distance * prob.diag).powi(2);
+    let mut best: Option<(Real, Real, usize, usize)> = None;
+    for from in 0..k {
+        if from == exclude || model.retired[from] {
+            continue;
+        }
+        for into in 0..k {
+            if into == from || into == exclude || model.retired[into] {
+                continue;
+            }
+            let mut d = model.disagreement[into * k + from];
+            for f in window {
+                d = d.max(displacement2(
+                    &f.transforms[into],
+                    &f.transforms[from],
+                    &model.gauss[from],
+                ));
+            }
+            if d > limit2 {
+                continue;
+            }
+            // The cheapest first: the displacement weighted by the part's share.
+            let key = (d * model.log_pi[from].exp(), model.log_pi[from]);
+            if best.is_none_or(|b| key.0 < b.0 || (key.0 == b.0 && key.1 < b.1)) {
+                best = Some((key.0, key.1, into, from));
+            }
+        }
+    }
+    best.map(|b| (b.2, b.3))
+}
+
+/// Merges part `from` into part `into`: π adds up, the Gaussian is moment-matched, each
+/// vertex keeps the better of the two parts' motion evidence. `from` is retired.
+pub(crate) fn merge(prob: &Problem, model: &mut Model, into: usize, from: usize) {
+    let k = prob.k;
+    let (wa, wb) = (model.log_pi[into].exp(), model.log_pi[from].exp());
+    let (ga, gb) = (&model.gauss[into], &model.gauss[from]);
+    let w = wa + wb;
+    let mean = (wa * ga.mean + wb * gb.mean) / w;
+    let spread = |g: &SpatialGaussian| -> Mat3 {
+        let d = g.mean - mean;
+        g.covariance + d * d.transpose()
+    };
+    let cov = (wa * spread(ga) + wb * spread(gb)) / w;
+    model.gauss[into] = SpatialGaussian::new(mean, cov);
+    model.log_pi[into] = log_sum_exp([model.log_pi[into], model.log_pi[from]].into_iter());
+    for row in model.evidence.chunks_mut(k) {
+        row[into] = row[into].max(row[from]);
+    }
+    for x in 0..k {
+        let a = model.disagreement[into * k + x].max(model.disagreement[from * k + x]);
+        model.disagreement[into * k + x] = a;
+        let b = model.disagreement[x * k + into].max(model.disagreement[x * k + from]);
+        model.disagreement[x * k + into] = b;
+    }
+    model.retired[from] = true;
+    model.log_pi[from] = Real::NEG_INFINITY;
+}
+
+/// Applies a split into the free (retired) slot `child`: both sides get the Gaussian of
+/// their vertices and a share of π by mass; the child takes the parent's motion evidence
+/// and history, and its own fitted transforms in the window. Returns `false`, changing
+/// nothing, when a side has no proper Gaussian.
+pub(crate) fn split(
+    prob: &Problem,
+    model: &mut Model,
+    window: &mut [WindowFrame],
+    plan: &SplitPlan,
+    child: usize,
+) -> bool {
+    let k = prob.k;
+    let parent = plan.part;
+    let gaussian = |side: &[(usize, Real)]| {
+        let points: Vec<Vec3> = side.iter().map(|(v, _)| prob.x[*v]).collect();
+        let weights: Vec<Real> = side.iter().map(|(_, w)| *w).collect();
+        weighted_gaussian(&points, &weights, prob.ridge2()).map(|(m, c)| SpatialGaussian::new(m, c))
+    };
+    let (Some(keep), Some(leave)) = (gaussian(&plan.keep), gaussian(&plan.leave)) else {
+        return false;
+    };
+    let mass = |side: &[(usize, Real)]| side.iter().map(|(_, w)| *w).sum::<Real>();
+    let (mk, ml) = (mass(&plan.keep), mass(&plan.leave));
+    let log_pi = model.log_pi[parent];
+    model.log_pi[parent] = log_pi + (mk / (mk + ml)).ln();
+    model.log_pi[child] = log_pi + (ml / (mk + ml)).ln();
+    model.gauss[parent] = keep;
+    model.gauss[child] = leave;
+    model.sigma2[child] = model.sigma2[parent];
+    model.retired[child] = false;
+    for row in model.evidence.chunks_mut(k) {
+        row[child] = row[parent];
+    }
+    for x in 0..k {
+        model.disagreement[child * k + x] = model.disagreement[parent * k + x];
+        model.disagreement[x * k + child] = model.disagreement[x * k + parent];
+    }
+    model.disagreement[child * k + parent] = 0.0;
+    model.disagreement[parent * k + child] = 0.0;
+    for (f, frame) in window.iter_mut().enumerate() {
+        frame.transforms[parent] = plan.kept_transforms[f];
+        frame.transforms[child] = plan.transforms[f];
+    }
+    true
+}
+
+/// Observations the newest frame calls outliers needed before a birth is tried.
+const MIN_BIRTH_POINTS: usize = 20;
+/// A vertex is missing when its moved position is further from every observation than
+/// this multiple of the median vertex's distance.
+const BIRTH_GAP: Real = 4.0;
+/// Missing vertices a birth needs.
+const MIN_BIRTH_VERTICES: usize = 20;
+/// Registration iterations of a birth.
+const BIRTH_ITERATIONS: usize = 30;
+/// A birth is accepted when the registered missing vertices lie, in the median, within
+/// this multiple of the median vertex's distance from the outlier observations.
+const BIRTH_FIT: Real = 2.0;
+
+/// A part that sheds a region the newest frame no longer sees where the part carries it,
+/// while observations it cannot explain (called outliers) appear nearby: an upper arm and
+/// forearm learned as one part, once the elbow bends. The missing vertices are registered
+/// rigidly onto the outlier observations (trimmed ICP from the part's own motion); if
+/// that explains them, the region becomes a new part. `beta_best` is each vertex's most
+/// likely part.
+pub(crate) fn plan_birth(
+    prob: &Problem,
+    model: &Model,
+    window: &[WindowFrame],
+    gammas: &[Gamma],
+    beta_best: &[usize],
+) -> Option<SplitPlan> {
+    use kiddo::SquaredEuclidean;
+    use kiddo::immutable::float::kdtree::ImmutableKdTree;
+
+    let frame = window.last()?;
+    let gamma = gammas.last()?;
+    let points = &prob.frames[frame.index].points;
+    let outliers: Vec<Vec3> = points
+        .iter()
+        .zip(&gamma.outlier)
+        .filter(|(_, g)| **g > 0.5)
+        .map(|(p, _)| *p)
+        .collect();
+    if outliers.len() < MIN_BIRTH_POINTS {
+        return None;
+    }
+    let as_array = |p: &Vec3| [p.x, p.y, p.z];
+    let all: Vec<[Real; 3]> = points.iter().map(as_array).collect();
+    let tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&all);
+    let rot = rotations(frame);
+    let moved = |v: usize, j: usize| rot[j] * prob.x[v] + frame.transforms[j].translation;
+    let gap: Vec<Real> = (0..prob.x.len())
+        .map(|v| {
+            let p = moved(v, beta_best[v]);
+            tree.nearest_one::<SquaredEuclidean>(&as_array(&p))
+                .distance
+                .sqrt()
+        })
+        .collect();
+    let mut sorted = gap.clone();
+    sorted.sort_by(Real::total_cmp);
+    let spacing = sorted[sorted.len() / 2].max(prob.sigma2_floor().sqrt());
+    let mut missing_per_part = vec![0usize; prob.k];
+    for (v, d) in gap.iter().enumerate() {
+        if *d > BIRTH_GAP * spacing {
+            missing_per_part[beta_best[v]] += 1;
+        }
+    }
+    let part = (0..prob.k).filter(|j| !model.retired[*j]).max_by(|a, b| {
+        missing_per_part[*a]
+            .cmp(&missing_per_part[*b])
+            .then(b.cmp(a))
+    })?;
+    let missing: Vec<usize> = (0..prob.x.len())
+        .filter(|v| beta_best[*v] == part && gap[*v] > BIRTH_GAP * spacing)
+        .collect();
+    let rest: Vec<usize> = (0..prob.x.len())
+        .filter(|v| beta_best[*v] == part && gap[*v] <= BIRTH_GAP * spacing)
+        .collect();
+    if missing.len() < MIN_BIRTH_VERTICES || rest.len() < MIN_SPLIT_VERTICES {
+        return None;
+    }
+    // Trimmed ICP of the missing vertices onto the outliers, from the part's motion.
+    let out_arr: Vec<[Real; 3]> = outliers.iter().map(as_array).collect();
+    let out_tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&out_arr);
+    let mut t = frame.transforms[part];
+    let mut median = Real::INFINITY;
+    for _ in 0..BIRTH_ITERATIONS {
+        let r = t.matrix();
+        let matches: Vec<(usize, usize, Real)> = missing
+            .iter()
+            .map(|&v| {
+                let p = r * prob.x[v] + t.translation;
+                let nn = out_tree.nearest_one::<SquaredEuclidean>(&as_array(&p));
+                (v, nn.item as usize, nn.distance)
+            })
+            .collect();
+        let mut d: Vec<Real> = matches.iter().map(|m| m.2).collect();
+        d.sort_by(Real::total_cmp);
+        median = d[d.len() / 2].sqrt();
+        let trim = 4.0 * d[d.len() / 2];
+        let mut m = Moments::new(Vec3::zeros(), t.translation);
+        for (v, o, d2) in &matches {
+            if *d2 <= trim {
+                m.add(1.0, &prob.x[*v], &outliers[*o]);
+            }
+        }
+        match m.solve(super::mstep::MIN_FIT_MASS) {
+            Some(next) => t = next,
+            None => return None,
+        }
+    }
+    if !(median <= BIRTH_FIT * spacing) {
+        return None;
+    }
+    let kept: Vec<RigidTransform> = window.iter().map(|f| f.transforms[part]).collect();
+    let mut transforms = kept.clone();
+    *transforms.last_mut().expect("window is not empty") = t;
+    Some(SplitPlan {
+        part,
+        keep: rest.into_iter().map(|v| (v, 1.0)).collect(),
+        leave: missing.into_iter().map(|v| (v, 1.0)).collect(),
+        transforms,
+        kept_transforms: kept,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::UnitQuaternion;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::geometry::Frame;
+    use crate::solver::SolverParams;
+    use crate::solver::sequence::initial_model;
+
+    /// A bar along x whose half x > 0 is turned by 30° about y: the observations are the
+    /// moved vertices, each given to part 0 with γ = 1.
+    fn bent_bar() -> (Vec<Vec3>, Vec<Frame>, RigidTransform) {
+        let x: Vec<Vec3> = (0..40)
+            .flat_map(|i| {
+                (0..3).map(move |j| Vec3::new(-1.0 + i as Real / 19.5, 0.1 * j as Real, 0.0))
+            })
+            .collect();
+        let bend = RigidTransform {
+            rotation: UnitQuaternion::from_euler_angles(0.0, 30f64.to_radians(), 0.0),
+            translation: Vec3::zeros(),
+        };
+        let points = x
+            .iter()
+            .map(|v| if v.x > 0.0 { bend.apply(v) } else { *v })
+            .collect();
+        (x, vec![Frame { time: 0.0, points }], bend)
+    }
+
+    fn gamma_on_part(n: usize, part: u32) -> Gamma {
+        Gamma {
+            stride: 1,
+            count: vec![1; n],
+            pair: (0..n as u32).map(|v| (v, part)).collect(),
+            gamma: vec![1.0; n],
+            outlier: vec![0.0; n],
+            log_likelihood: 0.0,
+        }
+    }
+
+    #[test]
+    fn two_motions_split_a_part_at_its_hinge() {
+        let (x, frames, bend) = bent_bar();
+        let params = SolverParams {
+            clusters: 2,
+            ..SolverParams::default()
+        };
+        let prob = Problem::new(&x, &[], &frames, &params);
+        let window = vec![WindowFrame {
+            index: 0,
+            ordinal: 0,
+            transforms: vec![RigidTransform::identity(); 2],
+            alpha: 0.1,
+        }];
+        let gamma = gamma_on_part(x.len(), 0);
+        let plan = two_motions(&prob, &window, &[gamma], 0).expect("two motions fit");
+        assert_eq!(plan.part, 0);
+        assert_eq!(plan.keep.len() + plan.leave.len(), x.len());
+        // Each side is one half of the bar, and each side's motion is its half's.
+        let side = |s: &[(usize, Real)]| s.iter().all(|(v, _)| x[*v].x > 0.0);
+        let moved_leaves = side(&plan.leave);
+        assert!(moved_leaves || side(&plan.keep));
+        let (moved, still) = if moved_leaves {
+            (plan.transforms[0], plan.kept_transforms[0])
+        } else {
+            (plan.kept_transforms[0], plan.transforms[0])
+        };
+        let p = Vec3::new(0.7, 0.1, 0.0);
+        assert!((moved.apply(&p) - bend.apply(&p)).norm() < 1e-9);
+        assert!((still.apply(&p) - p).norm() < 1e-9);
+    }
+
+    #[test]
+    fn one_rigid_motion_is_not_split() {
+        let (x, mut frames, bend) = bent_bar();
+        frames[0].points = x.iter().map(|v| bend.apply(v)).collect();
+        let params = SolverParams {
+            clusters: 2,
+            ..SolverParams::default()
+        };
+        let prob = Problem::new(&x, &[], &frames, &params);
+        let window = vec![WindowFrame {
+            index: 0,
+            ordinal: 0,
+            transforms: vec![bend; 2],
+            alpha: 0.1,
+        }];
+        let gamma = gamma_on_part(x.len(), 0);
+        assert!(two_motions(&prob, &window, &[gamma], 0).is_none());
+    }
+
+    #[test]
+    fn merging_keeps_the_mixture_normalised_and_frees_the_slot() {
+        let (x, frames, _) = bent_bar();
+        let params = SolverParams {
+            clusters: 3,
+            ..SolverParams::default()
+        };
+        let prob = Problem::new(&x, &[], &frames, &params);
+        let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
+        model.evidence[0] = -5.0;
+        model.evidence[1] = -1.0;
+        merge(&prob, &mut model, 1, 0);
+        assert!(model.retired[0]);
+        let total: Real = model.log_pi.iter().map(|l| l.exp()).sum();
+        assert!((total - 1.0).abs() < 1e-12);
+        assert_eq!(model.evidence[1], -1.0, "the better evidence is kept");
+        // A part's region carried by its own motion is not displaced at all.
+        let t = RigidTransform::identity();
+        assert_eq!(displacement2(&t, &t, &model.gauss[1]), 0.0);
+    }
+}
