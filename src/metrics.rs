@@ -377,21 +377,12 @@ pub fn part_composition(predicted: &[usize], truth: &[usize]) -> Vec<(usize, Vec
 ///
 /// If the lengths differ.
 pub fn part_purity(predicted: &[usize], truth: &[usize]) -> Vec<(usize, f64)> {
-    assert_eq!(
-        predicted.len(),
-        truth.len(),
-        "labelings of different lengths"
-    );
-    let mut table: BTreeMap<usize, HashMap<usize, usize>> = BTreeMap::new();
-    for (&p, &t) in predicted.iter().zip(truth) {
-        *table.entry(p).or_default().entry(t).or_default() += 1;
-    }
-    table
+    part_composition(predicted, truth)
         .into_iter()
         .map(|(label, counts)| {
-            let size: usize = counts.values().sum();
-            let majority = counts.values().copied().max().unwrap_or(0);
-            (label, majority as f64 / size as f64)
+            let size: usize = counts.iter().map(|c| c.1).sum();
+            // Largest count first.
+            (label, counts[0].1 as f64 / size as f64)
         })
         .collect()
 }

@@ -456,12 +456,7 @@ async fn send(s: &TestServer, c: &Case) -> reqwest::Response {
 async fn check(s: &TestServer, c: &Case) -> Option<String> {
     let r = send(s, c).await;
     let status = r.status().as_u16();
-    let ct = r
-        .headers()
-        .get("content-type")
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or_default()
-        .to_string();
+    let ct = content_type(&r);
     let challenge = r.headers().get("www-authenticate").cloned();
     let text = r.text().await.unwrap_or_default();
     let name = &c.name;

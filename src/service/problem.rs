@@ -130,8 +130,11 @@ impl ApiError {
 
     /// 422: one invalid field.
     pub fn invalid(location: impl Into<String>, message: impl Into<String>) -> Self {
-        let location = location.into();
-        let message = message.into();
+        Self::invalid_in(location.into(), message.into(), None)
+    }
+
+    /// 422: one invalid field, of frame `frame` when given.
+    pub fn invalid_in(location: String, message: String, frame: Option<usize>) -> Self {
         Self::new(
             StatusCode::UNPROCESSABLE_ENTITY,
             "invalid",
@@ -140,7 +143,7 @@ impl ApiError {
         .with_errors(vec![FieldError {
             location,
             message,
-            frame: None,
+            frame,
         }])
     }
 

@@ -338,6 +338,19 @@ fn compute(
     })
 }
 
+/// A job whose solver panicked or whose task died: the cause goes to the log, not to the
+/// client.
+fn unexpected_failure() -> Outcome {
+    Outcome::Failed(
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal",
+            "the solver failed unexpectedly; the cause is in the server log",
+        )
+        .into_problem(),
+    )
+}
+
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     payload
         .downcast_ref::<&str>()
@@ -469,25 +482,11 @@ async fn supervise(
         Ok(Ok(outcome)) => outcome,
         Ok(Err(payload)) => {
             tracing::error!(job = %job.id, panic = %panic_message(payload.as_ref()), "the solver panicked");
-            Outcome::Failed(
-                ApiError::new(
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    "internal",
-                    "the solver failed unexpectedly; the cause is in the server log",
-                )
-                .into_problem(),
-            )
+            unexpected_failure()
         }
         Err(e) => {
             tracing::error!(job = %job.id, error = %e, "the solver task failed");
-            Outcome::Failed(
-                ApiError::new(
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    "internal",
-                    "the solver failed unexpectedly; the cause is in the server log",
-                )
-                .into_problem(),
-            )
+            unexpected_failure()
         }
     };
     if stop == Stop::Timeout && !matches!(outcome, Outcome::Succeeded(_)) {

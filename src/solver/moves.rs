@@ -15,7 +15,7 @@
 //! ([`plan_merge`]: the largest displacement between the two parts' motions over the
 //! whole sequence so far stays within [`super::SolverParams::merge_distance`]).
 
-use super::estep::{Gamma, rotations};
+use super::estep::{Gamma, Spatial, argmax, rotations};
 use super::procrustes::Moments;
 use super::spatial::{SpatialGaussian, log_sum_exp, weighted_gaussian};
 use super::state::{Model, Problem, WindowFrame};
@@ -34,6 +34,12 @@ const SPLIT_SEED_FRACTION: Real = 0.3;
 const SPLIT_GAIN: Real = 0.5;
 /// γ below which a pair is ignored by the two-motion fit.
 const MIN_PAIR_GAMMA: Real = 1e-3;
+
+/// The upper median (the element at `len / 2` in sorted order) of a non-empty list.
+fn median_of(mut values: Vec<Real>) -> Real {
+    let mid = values.len() / 2;
+    *values.select_nth_unstable_by(mid, Real::total_cmp).1
+}
 
 /// `E_{X ~ N(μ, Σ)} ‖(R_a X + t_a) − (R_b X + t_b)‖²`: how far apart two motions carry a
 /// part's region.
@@ -89,7 +95,8 @@ struct Pair {
 }
 
 /// Finds the part that one rigid motion explains worst and, if two motions explain it far
-/// better, how to split it. `gammas` are the window's last γ-tables.
+/// better, how to split it. `gammas` are the window's last γ-tables. The caller runs the
+/// moves only when `split_ratio` is on.
 pub(crate) fn plan_split(
     prob: &Problem,
     model: &Model,
@@ -98,9 +105,6 @@ pub(crate) fn plan_split(
 ) -> Option<SplitPlan> {
     let k = prob.k;
     let ratio = prob.params.split_ratio;
-    if ratio <= 0.0 {
-        return None;
-    }
     // Residual and mass of every part over the window.
     let mut residual = vec![0.0; k];
     let mut mass = vec![0.0; k];
@@ -122,9 +126,7 @@ pub(crate) fn plan_split(
     if rms.len() < 2 {
         return None;
     }
-    let mut sorted: Vec<Real> = rms.iter().map(|r| r.1).collect();
-    sorted.sort_by(Real::total_cmp);
-    let median = sorted[sorted.len() / 2];
+    let median = median_of(rms.iter().map(|r| r.1).collect());
     // The residual must also stand out from the σ floor: exact data fits at the floor.
     let floor = 3.0 * prob.sigma2_floor().sqrt();
     rms.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
@@ -171,10 +173,10 @@ fn two_motions(
         .map(|p| vertices.binary_search(&p.v).expect("listed"))
         .collect();
     let cost = |transforms: &[RigidTransform]| -> Vec<(Real, Real)> {
+        let rot: Vec<Mat3> = transforms.iter().map(|t| t.matrix()).collect();
         let mut per_vertex = vec![(0.0, 0.0); vertices.len()];
         for (p, &s) in pairs.iter().zip(&slot) {
-            let t = &transforms[p.frame];
-            let d = p.o - (t.matrix() * prob.x[p.v] + t.translation);
+            let d = p.o - (rot[p.frame] * prob.x[p.v] + transforms[p.frame].translation);
             per_vertex[s].0 += p.g * d.norm_squared();
             per_vertex[s].1 += p.g;
         }
@@ -221,12 +223,14 @@ fn two_motions(
         }
         Some(out)
     };
-    let (mut first_t, mut second_t) = (current.clone(), current.clone());
-    for _ in 0..SPLIT_ITERATIONS {
+    // Fit both motions, move every vertex to the one that explains it better, repeat.
+    let (mut first_t, mut second_t, mut a, mut b);
+    let mut iteration = 0;
+    loop {
         first_t = fit(false, &second)?;
         second_t = fit(true, &second)?;
-        let a = cost(&first_t);
-        let b = cost(&second_t);
+        a = cost(&first_t);
+        b = cost(&second_t);
         let next: Vec<bool> = a.iter().zip(&b).map(|(a, b)| b.0 < a.0).collect();
         let changed = next != second;
         second = next;
@@ -234,12 +238,11 @@ fn two_motions(
         if n2 < MIN_SPLIT_VERTICES || vertices.len() - n2 < MIN_SPLIT_VERTICES {
             return None;
         }
-        if !changed {
+        iteration += 1;
+        if !changed || iteration == SPLIT_ITERATIONS {
             break;
         }
     }
-    let a = cost(&first_t);
-    let b = cost(&second_t);
     let total_after: Real = (0..vertices.len())
         .map(|s| if second[s] { b[s].0 } else { a[s].0 })
         .sum();
@@ -349,7 +352,6 @@ pub(crate) fn split(
     plan: &SplitPlan,
     child: usize,
 ) -> bool {
-    let k = prob.k;
     let parent = plan.part;
     let gaussian = |side: &[(usize, Real)]| {
         let points: Vec<Vec3> = side.iter().map(|(v, _)| prob.x[*v]).collect();
@@ -368,15 +370,7 @@ pub(crate) fn split(
     model.gauss[child] = leave;
     model.sigma2[child] = model.sigma2[parent];
     model.retired[child] = false;
-    for row in model.evidence.chunks_mut(k) {
-        row[child] = row[parent];
-    }
-    for x in 0..k {
-        model.disagreement[child * k + x] = model.disagreement[parent * k + x];
-        model.disagreement[x * k + child] = model.disagreement[x * k + parent];
-    }
-    model.disagreement[child * k + parent] = 0.0;
-    model.disagreement[parent * k + child] = 0.0;
+    model.inherit(child, parent);
     for (f, frame) in window.iter_mut().enumerate() {
         frame.transforms[parent] = plan.kept_transforms[f];
         frame.transforms[child] = plan.transforms[f];
@@ -401,14 +395,12 @@ const BIRTH_FIT: Real = 2.0;
 /// while observations it cannot explain (called outliers) appear nearby: an upper arm and
 /// forearm learned as one part, once the elbow bends. The missing vertices are registered
 /// rigidly onto the outlier observations (trimmed ICP from the part's own motion); if
-/// that explains them, the region becomes a new part. `beta_best` is each vertex's most
-/// likely part.
+/// that explains them, the region becomes a new part.
 pub(crate) fn plan_birth(
     prob: &Problem,
     model: &Model,
     window: &[WindowFrame],
     gammas: &[Gamma],
-    beta_best: &[usize],
 ) -> Option<SplitPlan> {
     use kiddo::SquaredEuclidean;
     use kiddo::immutable::float::kdtree::ImmutableKdTree;
@@ -425,6 +417,12 @@ pub(crate) fn plan_birth(
     if outliers.len() < MIN_BIRTH_POINTS {
         return None;
     }
+    // Each vertex's most likely part.
+    let beta_best: Vec<usize> = Spatial::compute(prob, model)
+        .beta
+        .chunks(prob.k)
+        .map(argmax)
+        .collect();
     let as_array = |p: &Vec3| [p.x, p.y, p.z];
     let all: Vec<[Real; 3]> = points.iter().map(as_array).collect();
     let tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&all);
@@ -438,9 +436,7 @@ pub(crate) fn plan_birth(
                 .sqrt()
         })
         .collect();
-    let mut sorted = gap.clone();
-    sorted.sort_by(Real::total_cmp);
-    let spacing = sorted[sorted.len() / 2].max(prob.sigma2_floor().sqrt());
+    let spacing = median_of(gap.clone()).max(prob.sigma2_floor().sqrt());
     let mut missing_per_part = vec![0usize; prob.k];
     for (v, d) in gap.iter().enumerate() {
         if *d > BIRTH_GAP * spacing {
@@ -476,10 +472,9 @@ pub(crate) fn plan_birth(
                 (v, nn.item as usize, nn.distance)
             })
             .collect();
-        let mut d: Vec<Real> = matches.iter().map(|m| m.2).collect();
-        d.sort_by(Real::total_cmp);
-        median = d[d.len() / 2].sqrt();
-        let trim = 4.0 * d[d.len() / 2];
+        let median2 = median_of(matches.iter().map(|m| m.2).collect());
+        median = median2.sqrt();
+        let trim = 4.0 * median2;
         let mut m = Moments::new(Vec3::zeros(), t.translation);
         for (v, o, d2) in &matches {
             if *d2 <= trim {
@@ -536,6 +531,23 @@ mod tests {
         (x, vec![Frame { time: 0.0, points }], bend)
     }
 
+    fn params(clusters: usize) -> SolverParams {
+        SolverParams {
+            clusters,
+            ..SolverParams::default()
+        }
+    }
+
+    /// A window of the one frame, with these transforms.
+    fn window_of(transforms: Vec<RigidTransform>) -> Vec<WindowFrame> {
+        vec![WindowFrame {
+            index: 0,
+            ordinal: 0,
+            transforms,
+            alpha: 0.1,
+        }]
+    }
+
     fn gamma_on_part(n: usize, part: u32) -> Gamma {
         Gamma {
             stride: 1,
@@ -550,17 +562,9 @@ mod tests {
     #[test]
     fn two_motions_split_a_part_at_its_hinge() {
         let (x, frames, bend) = bent_bar();
-        let params = SolverParams {
-            clusters: 2,
-            ..SolverParams::default()
-        };
+        let params = params(2);
         let prob = Problem::new(&x, &[], &frames, &params);
-        let window = vec![WindowFrame {
-            index: 0,
-            ordinal: 0,
-            transforms: vec![RigidTransform::identity(); 2],
-            alpha: 0.1,
-        }];
+        let window = window_of(vec![RigidTransform::identity(); 2]);
         let gamma = gamma_on_part(x.len(), 0);
         let plan = two_motions(&prob, &window, &[gamma], 0).expect("two motions fit");
         assert_eq!(plan.part, 0);
@@ -583,17 +587,9 @@ mod tests {
     fn one_rigid_motion_is_not_split() {
         let (x, mut frames, bend) = bent_bar();
         frames[0].points = x.iter().map(|v| bend.apply(v)).collect();
-        let params = SolverParams {
-            clusters: 2,
-            ..SolverParams::default()
-        };
+        let params = params(2);
         let prob = Problem::new(&x, &[], &frames, &params);
-        let window = vec![WindowFrame {
-            index: 0,
-            ordinal: 0,
-            transforms: vec![bend; 2],
-            alpha: 0.1,
-        }];
+        let window = window_of(vec![bend; 2]);
         let gamma = gamma_on_part(x.len(), 0);
         assert!(two_motions(&prob, &window, &[gamma], 0).is_none());
     }
@@ -601,10 +597,7 @@ mod tests {
     #[test]
     fn merging_keeps_the_mixture_normalised_and_frees_the_slot() {
         let (x, frames, _) = bent_bar();
-        let params = SolverParams {
-            clusters: 3,
-            ..SolverParams::default()
-        };
+        let params = params(3);
         let prob = Problem::new(&x, &[], &frames, &params);
         let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         model.evidence[0] = -5.0;

@@ -203,11 +203,18 @@ pub(crate) fn m_step(
     let mut residual = vec![0.0; k];
     let mut weight = vec![0.0; k];
     // The motion prior pulls each frame's transforms towards the frame before it in the
-    // window (the oldest towards where it stands).
-    let predicted: Vec<Vec<RigidTransform>> = (0..window.len())
-        .map(|i| window[i.saturating_sub(1)].transforms.clone())
-        .collect();
-    let prior_points: Vec<[Vec3; 7]> = model.gauss.iter().map(region_points).collect();
+    // window (the oldest towards where it stands). Nothing to prepare when it is off.
+    let (predicted, prior_points): (Vec<Vec<RigidTransform>>, Vec<[Vec3; 7]>) =
+        if prob.params.motion_prior > 0.0 {
+            (
+                (0..window.len())
+                    .map(|i| window[i.saturating_sub(1)].transforms.clone())
+                    .collect(),
+                model.gauss.iter().map(region_points).collect(),
+            )
+        } else {
+            (Vec::new(), Vec::new())
+        };
     for (i, (frame, (acc, starving))) in window.iter_mut().zip(&accs).enumerate() {
         for j in 0..k {
             if model.retired[j] {

@@ -299,14 +299,12 @@ fn part_moves(
     if gammas.len() != window.len() {
         return false;
     }
-    let plan = plan_split(prob, model, window.make_contiguous(), gammas).or_else(|| {
-        if prob.params.split_ratio <= 0.0 {
-            return None;
-        }
-        let spatial = Spatial::compute(prob, model);
-        let best: Vec<usize> = spatial.beta.chunks(prob.k).map(argmax).collect();
-        plan_birth(prob, model, window.make_contiguous(), gammas, &best)
-    });
+    if prob.params.split_ratio <= 0.0 {
+        return false;
+    }
+    let frames = window.make_contiguous();
+    let plan =
+        plan_split(prob, model, frames, gammas).or_else(|| plan_birth(prob, model, frames, gammas));
     let Some(plan) = plan else {
         return false;
     };
@@ -540,15 +538,7 @@ fn handle_dead_parts(
                 f.transforms[j] = f.transforms[owner];
             }
             // It takes the owner's motion, so it takes the owner's motion evidence too.
-            for row in model.evidence.chunks_mut(k) {
-                row[j] = row[owner];
-            }
-            for x in 0..k {
-                model.disagreement[j * k + x] = model.disagreement[owner * k + x];
-                model.disagreement[x * k + j] = model.disagreement[x * k + owner];
-            }
-            model.disagreement[j * k + owner] = 0.0;
-            model.disagreement[owner * k + j] = 0.0;
+            model.inherit(j, owner);
             model.reseeds[j] += 1;
             reseeded.push((j, owner));
             events.push(PartEvent {

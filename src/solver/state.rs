@@ -156,6 +156,23 @@ pub(crate) struct Model {
     pub disagreement: Vec<Real>,
 }
 
+impl Model {
+    /// Part `j` becomes a copy of `owner` in what the model remembers of the past: `owner`'s
+    /// motion evidence and motion disagreements (and none between the two).
+    pub fn inherit(&mut self, j: usize, owner: usize) {
+        let k = self.log_pi.len();
+        for row in self.evidence.chunks_mut(k) {
+            row[j] = row[owner];
+        }
+        for x in 0..k {
+            self.disagreement[j * k + x] = self.disagreement[owner * k + x];
+            self.disagreement[x * k + j] = self.disagreement[x * k + owner];
+        }
+        self.disagreement[j * k + owner] = 0.0;
+        self.disagreement[owner * k + j] = 0.0;
+    }
+}
+
 /// A frame of the sliding window: its transforms `T_k^t` and outlier rate `α^t`.
 #[derive(Debug, Clone)]
 pub(crate) struct WindowFrame {

@@ -224,15 +224,19 @@ pub fn is_final(job: &Value) -> bool {
     )
 }
 
-/// Asserts an RFC 9457 answer of `status`; returns its body.
-pub async fn assert_problem(r: Response, status: u16) -> Value {
-    assert_eq!(r.status().as_u16(), status, "status of {}", r.url());
-    let ct = r
-        .headers()
+/// The answer's `Content-Type` (empty when absent or not text).
+pub fn content_type(r: &Response) -> String {
+    r.headers()
         .get("content-type")
         .and_then(|v| v.to_str().ok())
         .unwrap_or_default()
-        .to_string();
+        .to_string()
+}
+
+/// Asserts an RFC 9457 answer of `status`; returns its body.
+pub async fn assert_problem(r: Response, status: u16) -> Value {
+    assert_eq!(r.status().as_u16(), status, "status of {}", r.url());
+    let ct = content_type(&r);
     assert_eq!(ct, "application/problem+json", "content type");
     let body: Value = r.json().await.expect("problem JSON");
     assert_eq!(body["status"], status, "{body}");

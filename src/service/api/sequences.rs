@@ -18,7 +18,7 @@ use crate::io::InputError;
 use crate::service::AppState;
 use crate::service::auth::Owner;
 use crate::service::db::{encode_points, now_rfc3339, sha256_hex};
-use crate::service::problem::{ApiError, ApiResult, FieldError, Problem};
+use crate::service::problem::{ApiError, ApiResult, Problem};
 
 /// One stored request body of a sequence.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -125,17 +125,7 @@ fn check_times(frames: &[Frame], previous: Option<f64>, first_index: usize) -> A
 }
 
 fn time_error(index: usize, message: String) -> ApiError {
-    let location = format!("frames[{index}].time");
-    ApiError::new(
-        StatusCode::UNPROCESSABLE_ENTITY,
-        "invalid",
-        format!("{location}: {message}"),
-    )
-    .with_errors(vec![FieldError {
-        location,
-        message,
-        frame: Some(index),
-    }])
+    ApiError::invalid_in(format!("frames[{index}].time"), message, Some(index))
 }
 
 struct Part {
