@@ -19,7 +19,7 @@ use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use rigidity::evaluation::evaluate;
 use rigidity::solver::{Silent, SolverParams, solve};
-use rigidity::synth::{cylinder, dancer};
+use rigidity::synth::{arm, cylinder, dancer};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -49,7 +49,8 @@ enum Command {
 /// Options of `rigidity evaluate` (solver defaults unless given).
 #[derive(clap::Args, Debug)]
 struct EvaluateArgs {
-    /// `cylinder` (the paper's §6.1) or `dancer` (a 13-part figure, 200 frames).
+    /// `cylinder` (the paper's §6.1), `dancer` (a 13-part figure, 200 frames) or `arm` (a
+    /// 5-part robot arm of boxes remeshed as one surface, 185 frames).
     dataset: String,
     /// Number of parts K.
     #[arg(long, default_value_t = 3)]
@@ -93,6 +94,9 @@ struct EvaluateArgs {
     /// Weight of the per-vertex motion evidence in the segmentation (0: off).
     #[arg(long)]
     evidence: Option<f64>,
+    /// Distance scale of the motion evidence, fraction of the diagonal.
+    #[arg(long)]
+    evidence_scale: Option<f64>,
     /// Weight of the surface smoothness (Potts) term on β (0: off).
     #[arg(long)]
     smoothness: Option<f64>,
@@ -111,6 +115,9 @@ struct EvaluateArgs {
     /// Start each frame from a constant-velocity prediction.
     #[arg(long)]
     predict: bool,
+    /// Vertex prior by surface area instead of 1/|V|.
+    #[arg(long)]
+    area_prior: bool,
     /// One σ per part instead of a shared one.
     #[arg(long)]
     per_part_sigma: bool,
@@ -135,7 +142,8 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
     let mut seq = match a.dataset.as_str() {
         "cylinder" => cylinder(&opts),
         "dancer" => dancer(&opts),
-        other => bail!("unknown dataset `{other}` (expected `cylinder` or `dancer`)"),
+        "arm" => arm(&opts),
+        other => bail!("unknown dataset `{other}` (expected `cylinder`, `dancer` or `arm`)"),
     };
     if let Some(n) = a.frames {
         seq.frames.truncate(n.max(1));
@@ -157,11 +165,13 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         beta_threshold: a.beta_threshold.unwrap_or(d.beta_threshold),
         tolerance: a.tolerance.unwrap_or(d.tolerance),
         motion_evidence: a.evidence.unwrap_or(d.motion_evidence),
+        evidence_scale: a.evidence_scale.unwrap_or(d.evidence_scale),
         smoothness: a.smoothness.unwrap_or(d.smoothness),
         split_ratio: a.split_ratio.unwrap_or(d.split_ratio),
         merge_distance: a.merge_distance.unwrap_or(d.merge_distance),
         spatial_weight: a.spatial_weight.unwrap_or(d.spatial_weight),
         motion_prior: a.motion_prior.unwrap_or(d.motion_prior),
+        area_prior: a.area_prior,
         ..d
     };
     let start = Instant::now();

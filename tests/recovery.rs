@@ -4,7 +4,7 @@
 
 use rigidity::evaluation::{Evaluation, evaluate};
 use rigidity::solver::{PartEvent, PartEventKind, Silent, SolverParams, solve};
-use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
+use rigidity::synth::{SynthOptions, SynthSequence, arm, cylinder, dancer};
 
 fn run(sequence: &SynthSequence, params: &SolverParams) -> Evaluation {
     let out = solve(&sequence.mesh, &sequence.frames, params, &mut Silent).expect("solves");
@@ -172,4 +172,41 @@ fn dancer_k13_seed2_is_tracked_once_a_part_is_split() {
 #[test]
 fn dancer_k15_is_tracked_over_all_200_frames() {
     dancer_tracked_over_all_frames(15, 1, 0.025);
+}
+
+// The robot arm of boxes, remeshed as one connected surface (issue 6): with K = 5 the
+// paper's model (spatial Gaussians only, no moves) spends two Gaussians on the base and
+// leaves the hook with the hand, a compromise that cannot follow the wrist (measured, seeds
+// 1–3: ARI 0.81, worst soft error 8–10 %). Motion evidence and the moves merge the base's
+// halves, split the hook off and re-fit its past frames (ARI 0.998, worst 0.56 %).
+#[test]
+fn arm_is_segmented_by_its_motion_where_the_spatial_gaussians_fail() {
+    let seq = arm(&SynthOptions {
+        seed: 1,
+        ..SynthOptions::default()
+    });
+    let params = SolverParams {
+        clusters: 5,
+        window: 2,
+        seed: 1,
+        ..SolverParams::default()
+    };
+    let ours = run(&seq, &params);
+    assert!(ours.ari >= 0.95, "ARI {}", ours.ari);
+    assert_eq!(ours.first_failure(), None);
+    assert_every_frame(&ours, None, 0.01);
+    let paper = run(
+        &seq,
+        &SolverParams {
+            motion_evidence: 0.0,
+            split_ratio: 0.0,
+            ..params
+        },
+    );
+    assert!(paper.ari < 0.9, "paper's model ARI {}", paper.ari);
+    assert!(
+        paper.max_soft() > 0.03,
+        "paper's model max soft {:.3}%",
+        100.0 * paper.max_soft()
+    );
 }

@@ -8,12 +8,15 @@ use rigidity::io::Limits;
 use rigidity::io::frames::{Sequence, write_sequence_json};
 use rigidity::io::pose::SkinnedModel;
 use rigidity::io::skinned::write_mesh_glb;
-use rigidity::synth::{SynthOptions, SynthSequence, TruthDocument, cylinder, dancer, from_gltf};
+use rigidity::synth::{
+    SynthOptions, SynthSequence, TruthDocument, arm, cylinder, dancer, from_gltf,
+};
 
 /// Options of `rigidity synth`.
 #[derive(clap::Args, Debug)]
 pub struct SynthArgs {
-    /// `cylinder` (the paper's §6.1), `dancer` (13 parts, 200 frames) or `gltf` (any
+    /// `cylinder` (the paper's §6.1), `dancer` (13 parts, 200 frames), `arm` (5 boxes as one
+    /// surface, 185 frames) or `gltf` (any
     /// skinned, animated glTF: give --model and --animation).
     pub dataset: String,
     /// Directory to write mesh.glb, sequence.json and truth.json into (created).
@@ -84,8 +87,9 @@ pub fn run(a: &SynthArgs) -> anyhow::Result<()> {
     let sequence = match a.dataset.as_str() {
         "cylinder" => cylinder(&opts),
         "dancer" => dancer(&opts),
+        "arm" => arm(&opts),
         "gltf" => from_model(a, &opts)?,
-        other => bail!("unknown dataset `{other}` (expected cylinder, dancer or gltf)"),
+        other => bail!("unknown dataset `{other}` (expected cylinder, dancer, arm or gltf)"),
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     super::write(&a.out, "mesh.glb", &write_mesh_glb(&sequence.mesh))?;

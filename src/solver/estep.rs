@@ -6,7 +6,8 @@
 //!   whose `β_v(k)` is not negligible.
 //! - [`e_step_frame`] fills one frame's γ-tables (eqs. 13–14): for every observation
 //!   the best pairs `(k, v)` by the full score
-//!   `s = a_v(k) + log((1 − α)/|V|) + log N(O; R_k X_v + t_k, σ_k² I)`, plus the
+//!   `s = a_v(k) + log((1 − α) p_v) + log N(O; R_k X_v + t_k, σ_k² I)` (`p_v`: the vertex
+//!   prior, `1/|V|` or v's share of the surface area), plus the
 //!   outlier class `s(∅) = log α − log Vol_ref − log Vol_obs^t`, normalised by log-sum-exp.
 
 use std::num::NonZero;
@@ -441,7 +442,8 @@ pub(crate) fn e_step_frame(
         prob.params.neighbors.min(n_cand)
     };
     let fetch = prob.params.fetch.min(n_cand).max(stride);
-    let base = (1.0 - frame.alpha).ln() - prob.log_v;
+    let base = (1.0 - frame.alpha).ln();
+    let vertex_prior = &prob.log_vertex_prior;
     let outlier_score = frame.alpha.ln() - prob.log_vol_ref - prob.log_vol_obs[frame.index];
     // log N(O; p, σ_k² I) = norm_k − d² · half_precision_k, with the logarithms hoisted.
     let norm: Vec<Real> = model
@@ -452,7 +454,7 @@ pub(crate) fn e_step_frame(
     let half_precision: Vec<Real> = model.sigma2.iter().map(|s2| 0.5 / s2).collect();
     let score = |(v, j): (u32, u32), d2: Real| {
         let j = j as usize;
-        spatial.a[v as usize * k + j] + norm[j] - d2 * half_precision[j]
+        spatial.a[v as usize * k + j] + vertex_prior[v as usize] + norm[j] - d2 * half_precision[j]
     };
 
     let mut out = GammaBuilder::new(n_obs, stride);

@@ -84,6 +84,13 @@ pub(crate) struct SplitPlan {
     pub transforms: Vec<RigidTransform>,
     /// `part`'s refitted transform in every window frame.
     pub kept_transforms: Vec<RigidTransform>,
+    /// What the split saves, in squared distance × observation mass: the γ-weighted
+    /// squared residual over the window that the second motion removes. A birth's gain
+    /// (observations called outliers that it explains) is not in the residual: each
+    /// outlier it explains counts as one observation at the merge limit
+    /// ([`super::SolverParams::merge_distance`]). (Counting each with its distance to the
+    /// model before made fewer, more cautious births and tracked the dancer worse.)
+    pub gain: Real,
 }
 
 /// One pair of the two-motion fit: vertex, observation, window frame, γ.
@@ -269,27 +276,45 @@ fn two_motions(
         leave,
         transforms: second_t,
         kept_transforms: first_t,
+        gain: total_before - total_after,
     })
 }
 
 /// The pair `(into, from)` of active parts whose motions stayed closest over the sequence
 /// so far and the window (part `from`'s region carried by `into`'s motion), if within
-/// [`super::SolverParams::merge_distance`]; `exclude` takes part in neither role.
+/// [`super::SolverParams::merge_distance`] and if the merge costs less than `plan` saves:
+/// the cost is `from`'s observation mass over the window times that largest mean squared
+/// displacement, what `from`'s observations would have cost under `into`'s motion in the
+/// frame where the two differed most. (A part spinning about its own axis moves its
+/// region little, but its many observations make merging it expensive.) The part `plan`
+/// splits takes part in neither role, nor does a part `blocked` marks (one split moments
+/// ago: merging it back would undo the split).
 pub(crate) fn plan_merge(
     prob: &Problem,
     model: &Model,
     window: &[WindowFrame],
-    exclude: usize,
+    gammas: &[Gamma],
+    plan: &SplitPlan,
+    blocked: &[bool],
 ) -> Option<(usize, usize)> {
     let k = prob.k;
+    let exclude = plan.part;
     let limit2 = (prob.params.merge_distance * prob.diag).powi(2);
+    let mut mass = vec![0.0; k];
+    for gamma in gammas {
+        for o in 0..gamma.count.len() {
+            for ((_, j), g) in gamma.entries(o) {
+                mass[j] += g;
+            }
+        }
+    }
     let mut best: Option<(Real, Real, usize, usize)> = None;
     for from in 0..k {
-        if from == exclude || model.retired[from] {
+        if from == exclude || model.retired[from] || blocked[from] {
             continue;
         }
         for into in 0..k {
-            if into == from || into == exclude || model.retired[into] {
+            if into == from || into == exclude || model.retired[into] || blocked[into] {
                 continue;
             }
             let mut d = model.disagreement[into * k + from];
@@ -300,11 +325,12 @@ pub(crate) fn plan_merge(
                     &model.gauss[from],
                 ));
             }
-            if d > limit2 {
+            let cost = mass[from] * d;
+            if d > limit2 || !(cost < plan.gain) {
                 continue;
             }
-            // The cheapest first: the displacement weighted by the part's share.
-            let key = (d * model.log_pi[from].exp(), model.log_pi[from]);
+            // The cheapest first.
+            let key = (cost, model.log_pi[from]);
             if best.is_none_or(|b| key.0 < b.0 || (key.0 == b.0 && key.1 < b.1)) {
                 best = Some((key.0, key.1, into, from));
             }
@@ -371,9 +397,18 @@ pub(crate) fn split(
     model.sigma2[child] = model.sigma2[parent];
     model.retired[child] = false;
     model.inherit(child, parent);
+    // The two-motion fit pairs observations with vertices as the one motion did, which
+    // can be far off for the side it misplaced: each side's motion is also registered on
+    // the frame's points from the one motion, and the nearer fit is kept.
+    let vertices =
+        |side: &[(usize, Real)]| -> Vec<usize> { side.iter().map(|(v, _)| *v).collect() };
+    let (kept_v, left_v) = (vertices(&plan.keep), vertices(&plan.leave));
     for (f, frame) in window.iter_mut().enumerate() {
-        frame.transforms[parent] = plan.kept_transforms[f];
-        frame.transforms[child] = plan.transforms[f];
+        let points = &prob.frames[frame.index].points;
+        let one = frame.transforms[parent];
+        let (kept, left) = (plan.kept_transforms[f], plan.transforms[f]);
+        frame.transforms[parent] = best_fit(prob, &kept_v, points, &[kept, one]).unwrap_or(kept);
+        frame.transforms[child] = best_fit(prob, &left_v, points, &[left, one]).unwrap_or(left);
     }
     true
 }
@@ -381,22 +416,133 @@ pub(crate) fn split(
 /// Observations the newest frame calls outliers needed before a birth is tried.
 const MIN_BIRTH_POINTS: usize = 20;
 /// A vertex is missing when its moved position is further from every observation than
-/// this multiple of the median vertex's distance.
+/// this multiple of the median vertex's distance; a vertex goes to a part born of
+/// outliers only if the new motion brings it within that distance of an observation.
 const BIRTH_GAP: Real = 4.0;
-/// Missing vertices a birth needs.
+/// Vertices a newborn part needs.
 const MIN_BIRTH_VERTICES: usize = 20;
 /// Registration iterations of a birth.
 const BIRTH_ITERATIONS: usize = 30;
-/// A birth is accepted when the registered missing vertices lie, in the median, within
-/// this multiple of the median vertex's distance from the outlier observations.
+/// A birth is accepted when the registered missing vertices (outliers) lie, in the
+/// median, within this multiple of the median vertex's distance from the outliers (the
+/// part's vertices).
 const BIRTH_FIT: Real = 2.0;
 
-/// A part that sheds a region the newest frame no longer sees where the part carries it,
+/// Trimmed ICP of `vertices` onto `targets` from `start`: each vertex is matched to its
+/// nearest target, matches beyond twice the median distance are dropped, and the rigid
+/// transform of the rest is solved, `iterations` times. Returns the transform and the
+/// median match distance under it; `None` when there is nothing to fit.
+fn trimmed_icp(
+    prob: &Problem,
+    vertices: &[usize],
+    targets: &[Vec3],
+    start: RigidTransform,
+    iterations: usize,
+) -> Option<(RigidTransform, Real)> {
+    use kiddo::SquaredEuclidean;
+    use kiddo::immutable::float::kdtree::ImmutableKdTree;
+
+    if vertices.is_empty() || targets.is_empty() {
+        return None;
+    }
+    let as_array = |p: &Vec3| [p.x, p.y, p.z];
+    let arr: Vec<[Real; 3]> = targets.iter().map(as_array).collect();
+    let tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&arr);
+    let mut t = start;
+    let mut median = Real::INFINITY;
+    for i in 0..=iterations {
+        let r = t.matrix();
+        let matches: Vec<(usize, usize, Real)> = vertices
+            .iter()
+            .map(|&v| {
+                let p = r * prob.x[v] + t.translation;
+                let nn = tree.nearest_one::<SquaredEuclidean>(&as_array(&p));
+                (v, nn.item as usize, nn.distance)
+            })
+            .collect();
+        let median2 = median_of(matches.iter().map(|m| m.2).collect());
+        median = median2.sqrt();
+        if i == iterations {
+            break;
+        }
+        let trim = 4.0 * median2;
+        let mut m = Moments::new(Vec3::zeros(), t.translation);
+        for (v, o, d2) in &matches {
+            if *d2 <= trim {
+                m.add(1.0, &prob.x[*v], &targets[*o]);
+            }
+        }
+        t = m.solve(super::mstep::MIN_FIT_MASS)?;
+    }
+    Some((t, median))
+}
+
+/// ICP iterations of a refit of one side of a split in one frame.
+const REFIT_ITERATIONS: usize = 10;
+
+/// The best of trimmed ICP from each of `starts`: the one whose vertices end up nearest
+/// to `points` in the median. A later start must be clearly nearer (by a fifth) to win:
+/// on a regular surface a fit slid by one sample spacing matches as well as the right
+/// one, and the starts come in order of preference.
+fn best_fit(
+    prob: &Problem,
+    vertices: &[usize],
+    points: &[Vec3],
+    starts: &[RigidTransform],
+) -> Option<RigidTransform> {
+    let tolerance = 1e-9 * prob.diag;
+    let mut best: Option<(RigidTransform, Real)> = None;
+    for s in starts {
+        if let Some((t, d)) = trimmed_icp(prob, vertices, points, *s, REFIT_ITERATIONS) {
+            if best.is_none_or(|(_, b)| d + tolerance < 0.8 * b) {
+                best = Some((t, d));
+            }
+        }
+    }
+    best.map(|(t, _)| t)
+}
+
+/// Re-estimates both sides of a split in the frames already final, newest first. Before
+/// the split they were carried by one motion, a compromise; the observations of those
+/// frames are still there. `sides` are `(part, its vertices, its transform in the frame
+/// after the first one `history` yields)`; `history` yields `(frame index, transforms)`
+/// from the frame before the window's oldest backwards, with `compromise`'s transform the
+/// one motion both sides had (for `compromise` itself, as it was before the split). In
+/// each frame a side starts from the compromise motion with its offset to it in the next
+/// frame kept (`T_c^t (T_c^{t+1})⁻¹ T^{t+1}`), or from the compromise itself, refined by
+/// trimmed ICP of its vertices onto the frame's points; the start that ends nearer to the
+/// points (in the median) wins.
+pub(crate) fn refit_history<'h>(
+    prob: &Problem,
+    compromise: (usize, RigidTransform),
+    sides: [(usize, &[usize], RigidTransform); 2],
+    history: impl Iterator<Item = (usize, &'h mut Vec<RigidTransform>)>,
+) {
+    let (owner, mut next_compromise) = compromise;
+    let mut next = sides.map(|s| s.2);
+    for (index, transforms) in history {
+        let points = &prob.frames[index].points;
+        let compromise_t = transforms[owner];
+        for ((part, vertices, _), next_t) in sides.iter().zip(next.iter_mut()) {
+            let offset = compromise_t
+                .compose(&next_compromise.inverse())
+                .compose(next_t);
+            let t =
+                best_fit(prob, vertices, points, &[offset, compromise_t]).unwrap_or(compromise_t);
+            transforms[*part] = t;
+            *next_t = t;
+        }
+        next_compromise = compromise_t;
+    }
+}
+
+/// Birth by missing vertices: a part that sheds a region the newest frame no longer sees
+/// where the part carries it,
 /// while observations it cannot explain (called outliers) appear nearby: an upper arm and
 /// forearm learned as one part, once the elbow bends. The missing vertices are registered
 /// rigidly onto the outlier observations (trimmed ICP from the part's own motion); if
 /// that explains them, the region becomes a new part.
-pub(crate) fn plan_birth(
+pub(crate) fn plan_birth_missing(
     prob: &Problem,
     model: &Model,
     window: &[WindowFrame],
@@ -458,44 +604,166 @@ pub(crate) fn plan_birth(
         return None;
     }
     // Trimmed ICP of the missing vertices onto the outliers, from the part's motion.
-    let out_arr: Vec<[Real; 3]> = outliers.iter().map(as_array).collect();
-    let out_tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&out_arr);
-    let mut t = frame.transforms[part];
-    let mut median = Real::INFINITY;
-    for _ in 0..BIRTH_ITERATIONS {
-        let r = t.matrix();
-        let matches: Vec<(usize, usize, Real)> = missing
-            .iter()
-            .map(|&v| {
-                let p = r * prob.x[v] + t.translation;
-                let nn = out_tree.nearest_one::<SquaredEuclidean>(&as_array(&p));
-                (v, nn.item as usize, nn.distance)
-            })
-            .collect();
-        let median2 = median_of(matches.iter().map(|m| m.2).collect());
-        median = median2.sqrt();
-        let trim = 4.0 * median2;
-        let mut m = Moments::new(Vec3::zeros(), t.translation);
-        for (v, o, d2) in &matches {
-            if *d2 <= trim {
-                m.add(1.0, &prob.x[*v], &outliers[*o]);
-            }
-        }
-        match m.solve(super::mstep::MIN_FIT_MASS) {
-            Some(next) => t = next,
-            None => return None,
-        }
-    }
+    let (t, median) = trimmed_icp(
+        prob,
+        &missing,
+        &outliers,
+        frame.transforms[part],
+        BIRTH_ITERATIONS,
+    )?;
     if !(median <= BIRTH_FIT * spacing) {
         return None;
     }
     let kept: Vec<RigidTransform> = window.iter().map(|f| f.transforms[part]).collect();
     let mut transforms = kept.clone();
     *transforms.last_mut().expect("window is not empty") = t;
+    let leave: Vec<(usize, Real)> = missing.into_iter().map(|v| (v, 1.0)).collect();
+    let gain = leave.len() as Real * (prob.params.merge_distance * prob.diag).powi(2);
     Some(SplitPlan {
         part,
         keep: rest.into_iter().map(|v| (v, 1.0)).collect(),
-        leave: missing.into_iter().map(|v| (v, 1.0)).collect(),
+        leave,
+        gain,
+        transforms,
+        kept_transforms: kept,
+    })
+}
+
+/// Birth by outliers, when [`plan_birth_missing`] finds no missing region (on exact data a
+/// compromise part can stay near enough to every observation): a part that carries a
+/// region where the newest frame has observations it calls outliers nearby: an upper arm and forearm learned as one part, once the elbow bends. The
+/// outliers are registered rigidly onto the part's vertices (trimmed ICP from the part's
+/// own motion, each outlier matched to its nearest vertex: the outliers see only the
+/// region that moved away, so the data is matched to the model, not the other way round).
+/// If that explains them, the part's vertices that the registered motion brings nearer to
+/// the frame's observations than the part's own motion does become a new part.
+pub(crate) fn plan_birth_outliers(
+    prob: &Problem,
+    model: &Model,
+    window: &[WindowFrame],
+    gammas: &[Gamma],
+) -> Option<SplitPlan> {
+    use kiddo::SquaredEuclidean;
+    use kiddo::immutable::float::kdtree::ImmutableKdTree;
+
+    let frame = window.last()?;
+    let gamma = gammas.last()?;
+    let points = &prob.frames[frame.index].points;
+    let outliers: Vec<Vec3> = points
+        .iter()
+        .zip(&gamma.outlier)
+        .filter(|(_, g)| **g > 0.5)
+        .map(|(p, _)| *p)
+        .collect();
+    if outliers.len() < MIN_BIRTH_POINTS {
+        return None;
+    }
+    // Each vertex's most likely part, and where that part carries it.
+    let beta_best: Vec<usize> = Spatial::compute(prob, model)
+        .beta
+        .chunks(prob.k)
+        .map(argmax)
+        .collect();
+    let as_array = |p: &Vec3| [p.x, p.y, p.z];
+    let rot = rotations(frame);
+    let moved: Vec<Vec3> = (0..prob.x.len())
+        .map(|v| rot[beta_best[v]] * prob.x[v] + frame.transforms[beta_best[v]].translation)
+        .collect();
+    let all: Vec<[Real; 3]> = points.iter().map(as_array).collect();
+    let tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&all);
+    let nearest_observation = |p: &Vec3| {
+        tree.nearest_one::<SquaredEuclidean>(&as_array(p))
+            .distance
+            .sqrt()
+    };
+    let spacing =
+        median_of(moved.iter().map(nearest_observation).collect()).max(prob.sigma2_floor().sqrt());
+    // The part whose vertices are nearest to most outliers.
+    let moved_arr: Vec<[Real; 3]> = moved.iter().map(as_array).collect();
+    let vertex_tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&moved_arr);
+    let mut near_part = vec![0usize; prob.k];
+    for o in &outliers {
+        let v = vertex_tree
+            .nearest_one::<SquaredEuclidean>(&as_array(o))
+            .item as usize;
+        near_part[beta_best[v]] += 1;
+    }
+    let part = (0..prob.k)
+        .filter(|j| !model.retired[*j])
+        .max_by(|a, b| near_part[*a].cmp(&near_part[*b]).then(b.cmp(a)))?;
+    let region: Vec<usize> = (0..prob.x.len())
+        .filter(|v| beta_best[*v] == part)
+        .collect();
+    if near_part[part] < MIN_BIRTH_POINTS || region.len() < MIN_BIRTH_VERTICES + MIN_SPLIT_VERTICES
+    {
+        return None;
+    }
+    // Trimmed ICP of the outliers onto the part's vertices, from the part's motion.
+    let own = frame.transforms[part];
+    let mut t = own;
+    let mut median = Real::INFINITY;
+    for i in 0..=BIRTH_ITERATIONS {
+        let r = t.matrix();
+        let region_arr: Vec<[Real; 3]> = region
+            .iter()
+            .map(|v| as_array(&(r * prob.x[*v] + t.translation)))
+            .collect();
+        let region_tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&region_arr);
+        let matches: Vec<(usize, usize, Real)> = outliers
+            .iter()
+            .enumerate()
+            .map(|(o, p)| {
+                let nn = region_tree.nearest_one::<SquaredEuclidean>(&as_array(p));
+                (region[nn.item as usize], o, nn.distance)
+            })
+            .collect();
+        let median2 = median_of(matches.iter().map(|m| m.2).collect());
+        median = median2.sqrt();
+        if i == BIRTH_ITERATIONS {
+            break;
+        }
+        let mut m = Moments::new(Vec3::zeros(), t.translation);
+        for (v, o, d2) in &matches {
+            if *d2 <= 4.0 * median2 {
+                m.add(1.0, &prob.x[*v], &outliers[*o]);
+            }
+        }
+        t = m.solve(super::mstep::MIN_FIT_MASS)?;
+    }
+    if !(median <= BIRTH_FIT * spacing) {
+        return None;
+    }
+    // The vertices the new motion places better, and near an observation.
+    let rt = t.matrix();
+    let (mut leave, mut keep) = (Vec::new(), Vec::new());
+    for &v in &region {
+        let there = nearest_observation(&(rt * prob.x[v] + t.translation));
+        if there < nearest_observation(&moved[v]) && there <= BIRTH_GAP * spacing {
+            leave.push((v, 1.0));
+        } else {
+            keep.push((v, 1.0));
+        }
+    }
+    if leave.len() < MIN_BIRTH_VERTICES || keep.len() < MIN_SPLIT_VERTICES {
+        return None;
+    }
+    let kept: Vec<RigidTransform> = window.iter().map(|f| f.transforms[part]).collect();
+    let mut transforms = kept.clone();
+    *transforms.last_mut().expect("window is not empty") = t;
+    let explained = outliers
+        .iter()
+        .filter(|o| {
+            region
+                .iter()
+                .any(|v| (rt * prob.x[*v] + t.translation - **o).norm() <= BIRTH_FIT * spacing)
+        })
+        .count();
+    let gain = explained as Real * (prob.params.merge_distance * prob.diag).powi(2);
+    Some(SplitPlan {
+        part,
+        keep,
+        leave,
+        gain,
         transforms,
         kept_transforms: kept,
     })
@@ -610,5 +878,80 @@ mod tests {
         // A part's region carried by its own motion is not displaced at all.
         let t = RigidTransform::identity();
         assert_eq!(displacement2(&t, &t, &model.gauss[1]), 0.0);
+    }
+
+    #[test]
+    fn a_merge_must_cost_less_than_the_split_saves() {
+        let (x, frames, _) = bent_bar();
+        let params = params(3);
+        let prob = Problem::new(&x, &[], &frames, &params);
+        let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
+        let k = 3;
+        // Parts 1 and 2 moved 1 % of the diagonal apart at most; part 0 far from both.
+        let d = (0.01 * prob.diag).powi(2);
+        model.disagreement = vec![1.0; k * k];
+        model.disagreement[k + 2] = d;
+        model.disagreement[2 * k + 1] = d;
+        let window = window_of(vec![RigidTransform::identity(); k]);
+        // Half of the observations on part 1, half on part 2: 60 each.
+        let mut gamma = gamma_on_part(x.len(), 1);
+        for (o, pair) in gamma.pair.iter_mut().enumerate() {
+            pair.1 = 1 + (o % 2) as u32;
+        }
+        let plan = |gain: Real| SplitPlan {
+            part: 0,
+            keep: Vec::new(),
+            leave: Vec::new(),
+            transforms: Vec::new(),
+            kept_transforms: Vec::new(),
+            gain,
+        };
+        let cost = 60.0 * d;
+        let free = [false; 3];
+        let gammas = std::slice::from_ref(&gamma);
+        let merged = plan_merge(&prob, &model, &window, gammas, &plan(1.01 * cost), &free);
+        assert!(matches!(merged, Some((1, 2)) | Some((2, 1))), "{merged:?}");
+        let refused = plan_merge(&prob, &model, &window, gammas, &plan(0.99 * cost), &free);
+        assert_eq!(refused, None);
+        // A part split moments ago is not merged back.
+        let blocked = [false, false, true];
+        let undo = plan_merge(&prob, &model, &window, gammas, &plan(1.01 * cost), &blocked);
+        assert_eq!(undo, None);
+    }
+
+    #[test]
+    fn history_refit_recovers_both_sides_of_a_split() {
+        // The frame before the window: the bar's x > 0 half turned by 29°; the split found
+        // 30° in the next frame. The compromise (one motion) left both halves in place.
+        let (x, _, bend) = bent_bar();
+        let bend29 = RigidTransform {
+            rotation: UnitQuaternion::from_euler_angles(0.0, 29f64.to_radians(), 0.0),
+            translation: Vec3::zeros(),
+        };
+        let points = x
+            .iter()
+            .map(|v| if v.x > 0.0 { bend29.apply(v) } else { *v })
+            .collect();
+        let frames = vec![Frame { time: 0.0, points }];
+        let params = params(2);
+        let prob = Problem::new(&x, &[], &frames, &params);
+        let moved: Vec<usize> = (0..x.len()).filter(|v| x[*v].x > 0.0).collect();
+        let still: Vec<usize> = (0..x.len()).filter(|v| x[*v].x <= 0.0).collect();
+        let id = RigidTransform::identity();
+        let mut history = vec![id; 2];
+        refit_history(
+            &prob,
+            (0, id),
+            [(1, &moved, bend), (0, &still, id)],
+            std::iter::once((0, &mut history)),
+        );
+        let p = Vec3::new(0.7, 0.1, 0.0);
+        assert!(
+            (history[1].apply(&p) - bend29.apply(&p)).norm() < 1e-9,
+            "{:?} vs {:?}",
+            history[1],
+            bend29
+        );
+        assert!((history[0].apply(&p) - p).norm() < 1e-9);
     }
 }

@@ -95,6 +95,10 @@ pub struct SolverParams {
     /// then follows the motion each vertex was seen to make, not only the spatial
     /// Gaussians. Default 3; 0 disables it (the paper's model).
     pub motion_evidence: Real,
+    /// Distance scale s of the motion evidence, as a fraction of the diagonal (the
+    /// model's σ when that is larger): an observation d away from where part k carries
+    /// vertex v counts `min(d², 4 s²) / (2 s²)` against k. Default 0.05 (σ0).
+    pub evidence_scale: Real,
     /// Weight of a Potts smoothness term over the reference surface (issue 6): `a_v(k)`
     /// gains `smoothness × (mean of β_u(k) over v's mesh neighbours u)`, applied by
     /// [`SMOOTHNESS_SWEEPS`] mean-field sweeps per E-step, so parts are connected along the
@@ -103,15 +107,17 @@ pub struct SolverParams {
     pub smoothness: Real,
     /// Split and merge moves (issue 6; see `moves.rs`), after each frame's EM: a part is
     /// split when its RMS residual over the window exceeds this multiple of the median
-    /// part's and two rigid motions explain its pairs far better than one, or when it
-    /// carries a region where the newest frame has no observations while observations it
-    /// calls outliers appear that the region, registered rigidly, explains (an upper arm
-    /// and forearm learned as one part, once the elbow bends). The new part takes a free
-    /// slot: a retired part, or one merged into the part it moved with most closely over
-    /// the whole sequence so far (within `merge_distance`). Default 3: on the dancer
-    /// (K=13, seed 1) the worst soft error fell from 3.54 % to 1.42 % of the diagonal, and
-    /// seed 2's tracking failure (5.6 %) went away (2.3 %). 0 disables the moves (the
-    /// paper's model).
+    /// part's and two rigid motions explain its pairs far better than one, or when
+    /// observations it calls outliers lie next to it and, registered rigidly onto its
+    /// vertices, explain part of it (an upper arm and forearm learned as one part, once
+    /// the elbow bends). The new part takes a free slot: a retired part, or one merged into
+    /// the part it moved with most closely over the whole sequence so far (within
+    /// `merge_distance`, and only when the merge costs less than the split saves). Both
+    /// sides' past frames are re-fitted to their own vertices, and neither is split or
+    /// merged again for a few frames. Default 3: on the dancer (K=13, seed 1) the worst
+    /// soft error fell from 3.54 % to under 3 % of the diagonal, and the robot arm of
+    /// boxes (`synth::arm`) is segmented with ARI 0.998 instead of 0.81. 0 disables the
+    /// moves (the paper's model).
     pub split_ratio: Real,
     /// Two parts whose motions never carried a region further apart than this fraction
     /// of the diagonal (RMS over the region) may be merged to free a slot for a split.
@@ -127,6 +133,12 @@ pub struct SolverParams {
     /// M-step keeps its closed form. It stops parts that are symmetric about an axis from
     /// spinning or sliding freely. 0 disables it (the paper's model).
     pub motion_prior: Real,
+    /// The prior of an observation being drawn from vertex v (issue 6, part 3): `true`
+    /// makes it v's share of the surface area (a third of its triangles' areas), as
+    /// observations sample a surface by area; `false` (the paper's model) makes it
+    /// `1/|V|`, so that a densely meshed small region pulls more matches than its area
+    /// warrants. Falls back to `1/|V|` for a mesh without triangles.
+    pub area_prior: bool,
 }
 
 /// Mean-field sweeps of the smoothness term per E-step.
@@ -154,11 +166,13 @@ impl Default for SolverParams {
             motion_prediction: false,
             search: CandidateSearch::KdTree,
             motion_evidence: 3.0,
+            evidence_scale: 0.05,
             smoothness: 0.0,
             split_ratio: 3.0,
             merge_distance: 0.05,
             spatial_weight: 1.0,
             motion_prior: 0.0,
+            area_prior: false,
         }
     }
 }
@@ -282,6 +296,12 @@ impl SolverParams {
             return bad(
                 "split_ratio",
                 format!("must be 0 (off) or above 1, got {}", self.split_ratio),
+            );
+        }
+        if !(self.evidence_scale > 0.0 && self.evidence_scale <= 1.0) {
+            return bad(
+                "evidence_scale",
+                format!("must be in (0, 1], got {}", self.evidence_scale),
             );
         }
         if !(self.motion_prior.is_finite() && self.motion_prior >= 0.0) {

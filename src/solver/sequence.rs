@@ -12,7 +12,10 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
-use super::moves::{merge, plan_birth, plan_merge, plan_split, record_disagreement, split};
+use super::moves::{
+    SplitPlan, merge, plan_birth_missing, plan_birth_outliers, plan_merge, plan_split,
+    record_disagreement, refit_history, split,
+};
 use super::mstep::{DEAD_MASS, m_step};
 use super::output::{
     FrameResult, PartEvent, PartEventKind, PartModel, PartStatus, SolverOutput, StopReason,
@@ -57,6 +60,8 @@ pub(crate) fn initial_model(prob: &Problem, rng: &mut ChaCha8Rng) -> Model {
 
 /// A frame that left the window, before the final β is known.
 struct Finalized {
+    /// Index of the frame in the sequence.
+    index: usize,
     transforms: Vec<RigidTransform>,
     sigma: Real,
     alpha: Real,
@@ -285,6 +290,9 @@ fn copy_history(finalized: &mut [Option<Finalized>], copies: &[(usize, usize)]) 
     }
 }
 
+/// Frames after a split during which neither side is split again.
+const SPLIT_COOLDOWN: usize = 5;
+
 /// After a frame's EM: splits the part one rigid motion explains worst, into a retired
 /// slot or one freed by merging two parts that always moved together (`moves.rs`).
 /// Returns whether the model changed.
@@ -302,20 +310,46 @@ fn part_moves(
     if prob.params.split_ratio <= 0.0 {
         return false;
     }
-    let frames = window.make_contiguous();
-    let plan =
-        plan_split(prob, model, frames, gammas).or_else(|| plan_birth(prob, model, frames, gammas));
-    let Some(plan) = plan else {
+    let frame = window.back().expect("window is not empty").index;
+    // A part just split (either side) is not split again for a few frames: its motion
+    // evidence and β take some frames to follow, and a second split so soon only peels
+    // off a fringe, at the price of a merge.
+    let recent = SPLIT_COOLDOWN * prob.params.frame_step;
+    let cooling = |part: usize| {
+        events.iter().rev().take_while(|e| e.frame + recent > frame).any(|e| {
+            matches!(e.kind, PartEventKind::Split { from, .. } if from == part || e.part == part)
+        })
+    };
+    let blocked: Vec<bool> = (0..prob.k).map(cooling).collect();
+    // NOTE: keeping recently split parts out of merges too (they ping-pong: a child is
+    // merged back into its parent two frames later to free a slot elsewhere) was
+    // measured worse on the dancer (seeds 1–3, worst soft error 5.0 / 2.3 / 1.5 % against
+    // 2.5 / 0.9 / 2.9 %), so merges may take any part.
+    let no_block = vec![false; prob.k];
+    // A slot for the new part: a retired one, or one a merge frees (which must cost
+    // less than the plan saves).
+    let free = (0..prob.k).find(|j| model.retired[*j]);
+    let frames: &[WindowFrame] = window.make_contiguous();
+    let usable = |plan: &SplitPlan| -> Option<Option<(usize, usize)>> {
+        if blocked[plan.part] {
+            return None;
+        }
+        match free {
+            Some(_) => Some(None),
+            None => plan_merge(prob, model, frames, gammas, plan, &no_block).map(Some),
+        }
+    };
+    // The residual split first; a birth when that finds nothing it can do.
+    let planners = [plan_split, plan_birth_missing, plan_birth_outliers];
+    let chosen = planners.iter().find_map(|plan| {
+        plan(prob, model, frames, gammas).and_then(|p| usable(&p).map(|m| (p, m)))
+    });
+    let Some((plan, merge_pair)) = chosen else {
         return false;
     };
-    let frame = window.back().expect("window is not empty").index;
-    let (child, merged) = match (0..prob.k).find(|j| model.retired[*j]) {
-        Some(free) => (free, false),
-        None => {
-            let Some((into, from)) = plan_merge(prob, model, window.make_contiguous(), plan.part)
-            else {
-                return false;
-            };
+    let (child, merged) = match (free, merge_pair) {
+        (Some(free), _) => (free, false),
+        (None, Some((into, from))) => {
             merge(prob, model, into, from);
             events.push(PartEvent {
                 frame,
@@ -324,12 +358,31 @@ fn part_moves(
             });
             (from, true)
         }
+        (None, None) => return false,
     };
+    // The one motion both sides had, in the oldest window frame.
+    let compromise_oldest = window[0].transforms[plan.part];
     if !split(prob, model, window.make_contiguous(), &plan, child) {
         // A merge alone still changed the model.
         return merged;
     }
     copy_history(finalized, &[(child, plan.part)]);
+    let oldest = &window[0];
+    let leave: Vec<usize> = plan.leave.iter().map(|(v, _)| *v).collect();
+    let keep: Vec<usize> = plan.keep.iter().map(|(v, _)| *v).collect();
+    refit_history(
+        prob,
+        (plan.part, compromise_oldest),
+        [
+            (child, &leave, oldest.transforms[child]),
+            (plan.part, &keep, oldest.transforms[plan.part]),
+        ],
+        finalized[..oldest.ordinal]
+            .iter_mut()
+            .rev()
+            .flatten()
+            .map(|f| (f.index, &mut f.transforms)),
+    );
     events.push(PartEvent {
         frame,
         part: child,
@@ -418,6 +471,7 @@ fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> (Finalized, G
             .sqrt()
     };
     let fin = Finalized {
+        index: frame.index,
         transforms: frame.transforms.clone(),
         sigma,
         alpha: frame.alpha,
@@ -432,14 +486,16 @@ fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> (Finalized, G
     (fin, gamma)
 }
 
-/// Upper bound of one observation's squared distance in the motion evidence, in σ0²: far
+/// Upper bound of one observation's squared distance in the motion evidence, in s²: far
 /// is far, however far (outliers, parts on the other side of a joint).
 const EVIDENCE_CLIP: Real = 4.0;
 
 /// Adds a frame leaving the window to the motion evidence, from its final γ: every
 /// observation o and vertex v it may be (`w = Σ_j γ_o(j, v)`: vertices compete for an
-/// observation, parts do not) add `−λ w min(d², EVIDENCE_CLIP σ0²) / (2 σ0²)` to
-/// `E_v(k)` for every active part k, d the distance from `R_k X_v + t_k` to `O_o`; then
+/// observation, parts do not) add `−λ w min(d², EVIDENCE_CLIP s²) / (2 s²)` to
+/// `E_v(k)` for every active part k, d the distance from `R_k X_v + t_k` to `O_o`, s the
+/// evidence scale or the model's σ, whichever is larger (below the noise, distances
+/// carry no information); then
 /// each row that changed is shifted so that its best part has 0 (only differences between
 /// parts matter to β). Unobserved vertices are left as they are. Nearest-observation
 /// distances instead of γ were measured worse: a wrong part can carry a vertex near a joint
@@ -452,7 +508,11 @@ fn accumulate_evidence(prob: &Problem, model: &mut Model, frame: &WindowFrame, g
     }
     let k = prob.k;
     let rot = rotations(frame);
-    let s2 = prob.sigma2_reset();
+    let sigma2 = (0..k)
+        .filter(|j| !model.retired[*j])
+        .map(|j| model.sigma2[j])
+        .fold(0.0, Real::max);
+    let s2 = (prob.params.evidence_scale * prob.diag).powi(2).max(sigma2);
     let mut touched = vec![false; prob.x.len()];
     let mut on_vertex: Vec<(usize, Real)> = Vec::new();
     for (o, obs) in points.iter().enumerate() {

@@ -23,12 +23,40 @@ pub(crate) struct Problem<'a> {
     /// `log Vol^t` of the observation space of every frame: its points' bounding box,
     /// with a margin.
     pub log_vol_obs: Vec<Real>,
-    /// `log |V|`.
-    pub log_v: Real,
+    /// `log` of the prior of an observation being drawn from each vertex: `−log |V|`, or
+    /// the log of the vertex's share of the surface area (`area_prior`).
+    pub log_vertex_prior: Vec<Real>,
     /// The welded surface graph (empty unless the smoothness term is on): vertex v's
     /// neighbours are `neighbours[offsets[v]..offsets[v + 1]]`.
     pub offsets: Vec<u32>,
     pub neighbours: Vec<u32>,
+}
+
+/// `log` of each vertex's prior of being the source of an observation: uniform, or its
+/// share of the surface area (a third of each incident triangle's). A vertex with no
+/// area (not on any triangle, or only on degenerate ones) gets a thousandth of the mean
+/// vertex area, so that it stays matchable.
+fn vertex_prior(x: &[Vec3], triangles: &[[u32; 3]], by_area: bool) -> Vec<Real> {
+    let uniform = || vec![-(x.len() as Real).ln(); x.len()];
+    if !by_area {
+        return uniform();
+    }
+    let mut area = vec![0.0; x.len()];
+    for t in triangles {
+        let [a, b, c] = t.map(|i| x[i as usize]);
+        let third = (b - a).cross(&(c - a)).norm() / 6.0;
+        for i in t {
+            area[*i as usize] += third;
+        }
+    }
+    let total: Real = area.iter().sum();
+    if !(total > 0.0 && total.is_finite()) {
+        return uniform();
+    }
+    let least = 1e-3 * total / x.len() as Real;
+    let area: Vec<Real> = area.into_iter().map(|a| a.max(least)).collect();
+    let log_total = area.iter().sum::<Real>().ln();
+    area.into_iter().map(|a| a.ln() - log_total).collect()
 }
 
 impl<'a> Problem<'a> {
@@ -59,7 +87,7 @@ impl<'a> Problem<'a> {
             diag,
             log_vol_ref,
             log_vol_obs,
-            log_v: (x.len() as Real).ln(),
+            log_vertex_prior: vertex_prior(x, triangles, params.area_prior),
             offsets: Vec::new(),
             neighbours: Vec::new(),
         }
@@ -182,4 +210,42 @@ pub(crate) struct WindowFrame {
     pub ordinal: usize,
     pub transforms: Vec<RigidTransform>,
     pub alpha: Real,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_area_prior_follows_each_vertex_s_share_of_the_surface() {
+        // Two triangles sharing the edge 1–2: the second is four times the first.
+        let x = [
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(2.0, 2.0, 0.0),
+            Vec3::new(5.0, 5.0, 5.0),
+        ];
+        let triangles = [[0, 1, 2], [1, 3, 2]];
+        let prior: Vec<Real> = vertex_prior(&x, &triangles, true)
+            .iter()
+            .map(|l| l.exp())
+            .collect();
+        let total: Real = prior.iter().sum();
+        assert!((total - 1.0).abs() < 1e-12);
+        // Areas 0.5 and 1.5: vertex 0 has a third of the first, 1 and 2 a third of both,
+        // 3 a third of the second; vertex 4 is on no triangle and gets a small floor.
+        let third = [0.5 / 3.0, 2.0 / 3.0, 2.0 / 3.0, 1.5 / 3.0];
+        for (p, a) in prior.iter().zip(third) {
+            assert!((p / prior[0] - a / third[0]).abs() < 1e-9, "{prior:?}");
+        }
+        assert!(prior[4] > 0.0 && prior[4] < 0.01 * prior[0], "{prior:?}");
+        // Off, or with no triangles: 1/|V|.
+        for uniform in [
+            vertex_prior(&x, &triangles, false),
+            vertex_prior(&x, &[], true),
+        ] {
+            assert!(uniform.iter().all(|l| (l.exp() - 0.2).abs() < 1e-12));
+        }
+    }
 }

@@ -18,10 +18,12 @@
 //!
 //! Everything is deterministic: the same options give the same sequence, bit for bit.
 
+mod arm;
 mod cylinder;
 mod dancer;
 mod gltf;
 
+pub use arm::arm;
 pub use cylinder::cylinder;
 pub use dancer::dancer;
 pub use gltf::from_gltf;
@@ -112,7 +114,7 @@ pub struct GroundTruth {
 /// A synthetic capture session: reference mesh, observations and ground truth.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SynthSequence {
-    /// Dataset name (`"cylinder"`, `"dancer"`).
+    /// Dataset name (`"cylinder"`, `"dancer"`, `"arm"`).
     pub name: String,
     /// The reference mesh; its pose is frame 0's true pose.
     pub mesh: Mesh,

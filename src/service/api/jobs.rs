@@ -130,6 +130,9 @@ pub struct ParamsDoc {
     /// Weight of the per-vertex motion evidence (default 3; 0 disables it).
     #[schema(minimum = 0)]
     motion_evidence: Option<f64>,
+    /// Distance scale of the motion evidence, fraction of the diagonal (default 0.05).
+    #[schema(exclusive_minimum = 0, maximum = 1)]
+    evidence_scale: Option<f64>,
     /// Weight of the surface smoothness (Potts) term on β (default 0: off).
     #[schema(minimum = 0)]
     smoothness: Option<f64>,
@@ -148,6 +151,9 @@ pub struct ParamsDoc {
     /// Weight of the prior on each part's motion towards the previous frame's (default 0: off).
     #[schema(minimum = 0)]
     motion_prior: Option<f64>,
+    /// Vertex prior by surface area (a third of each vertex's triangles) instead of 1/|V|
+    /// (default false: the paper's model).
+    area_prior: Option<bool>,
 }
 
 /// A job submission.
