@@ -118,6 +118,9 @@ struct EvaluateArgs {
     /// Vertex prior by surface area instead of 1/|V|.
     #[arg(long)]
     area_prior: bool,
+    /// Learn the number of parts: --clusters is an upper bound.
+    #[arg(long)]
+    learn_parts: bool,
     /// One σ per part instead of a shared one.
     #[arg(long)]
     per_part_sigma: bool,
@@ -172,6 +175,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         spatial_weight: a.spatial_weight.unwrap_or(d.spatial_weight),
         motion_prior: a.motion_prior.unwrap_or(d.motion_prior),
         area_prior: a.area_prior,
+        learn_parts: a.learn_parts,
         ..d
     };
     let start = Instant::now();
@@ -187,6 +191,14 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         1e3 * secs / iterations.max(1) as f64,
         eval.first_failure(),
         out.events.len()
+    );
+    let counts: Vec<usize> = out.frames.iter().map(|f| f.parts).collect();
+    println!(
+        "parts in use: first frame {}, last frame {}, fewest {}, most {}",
+        counts.first().copied().unwrap_or(0),
+        counts.last().copied().unwrap_or(0),
+        counts.iter().min().copied().unwrap_or(0),
+        counts.iter().max().copied().unwrap_or(0)
     );
     for e in &out.events {
         println!("frame {:>4}: part {:>2} {:?}", e.frame, e.part, e.kind);

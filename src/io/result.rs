@@ -68,6 +68,10 @@ pub struct FrameSummary {
     pub rms: Real,
     /// EM iterations run on the frame.
     pub iterations: usize,
+    /// Parts in use (not retired) after the frame: K unless parts were retired, or
+    /// merged with `learn_parts`. Absent from documents written before it existed.
+    #[serde(default)]
+    pub parts: usize,
     /// Final log-likelihood of the frame's observations.
     pub log_likelihood: Real,
 }
@@ -134,6 +138,7 @@ impl FrameSummary {
             outlier_rate: frame.outlier_rate,
             rms: frame.rms,
             iterations: frame.iterations,
+            parts: frame.parts,
             log_likelihood: frame.log_likelihood,
         }
     }

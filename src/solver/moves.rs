@@ -68,8 +68,10 @@ pub(crate) fn record_disagreement(
             let d = displacement2(&transforms[i], &transforms[j], &model.gauss[j]);
             let slot = &mut model.disagreement[i * k + j];
             *slot = slot.max(d);
+            model.disagreement_sum[i * k + j] += d;
         }
     }
+    model.frames_recorded += 1;
 }
 
 /// A part to split and how.
@@ -339,6 +341,81 @@ pub(crate) fn plan_merge(
     best.map(|b| (b.2, b.3))
 }
 
+/// Frames a sequence must have run before parts may merge for agreeing (`learn_parts`).
+const AGREE_MIN_FRAMES: usize = 10;
+/// Two parts agree when their motions stay within this many σ of each other...
+const AGREE_SIGMAS: Real = 3.0;
+/// ...or within this fraction of the diagonal, whichever is larger.
+const AGREE_DISTANCE: Real = 0.01;
+/// Agreement only counts once some pair of parts has moved this many times further apart.
+const AGREE_CONTRAST: Real = 10.0;
+
+/// With [`super::SolverParams::learn_parts`]: the pair `(into, from)` of active parts whose
+/// motions agreed within the noise over the frames so far and the window (the mean over
+/// the past frames, and the largest in the window, of the mean squared displacement of
+/// `from`'s region within `max(3σ, AGREE_DISTANCE × the diagonal)`²),
+/// once the sequence is at least 10 frames long and some pair of parts has moved ten
+/// times further apart than that (agreement is not evidence while nothing moves). The
+/// cheapest by observation mass × displacement. A part that agrees now and moves apart
+/// later is split off again by the split and birth moves.
+pub(crate) fn plan_agreeing_merge(
+    prob: &Problem,
+    model: &Model,
+    window: &[WindowFrame],
+    gammas: &[Gamma],
+    blocked: &[bool],
+    frames_seen: usize,
+) -> Option<(usize, usize)> {
+    if frames_seen < AGREE_MIN_FRAMES {
+        return None;
+    }
+    let k = prob.k;
+    let active = |j: usize| !model.retired[j] && !blocked[j];
+    let sigma2 = (0..k)
+        .filter(|j| !model.retired[*j])
+        .map(|j| model.sigma2[j])
+        .fold(0.0, Real::max);
+    let limit2 = (AGREE_SIGMAS * AGREE_SIGMAS * sigma2).max((AGREE_DISTANCE * prob.diag).powi(2));
+    let mut widest: Real = 0.0;
+    for i in 0..k {
+        for j in 0..k {
+            if i != j && !model.retired[i] && !model.retired[j] {
+                widest = widest.max(model.disagreement[i * k + j]);
+            }
+        }
+    }
+    if widest < AGREE_CONTRAST * AGREE_CONTRAST * limit2 {
+        return None;
+    }
+    let mut mass = vec![0.0; k];
+    for gamma in gammas {
+        for o in 0..gamma.count.len() {
+            for ((_, j), g) in gamma.entries(o) {
+                mass[j] += g;
+            }
+        }
+    }
+    let recorded = model.frames_recorded.max(1) as Real;
+    let mut best: Option<(Real, usize, usize)> = None;
+    for from in (0..k).filter(|j| active(*j)) {
+        for into in (0..k).filter(|j| *j != from && active(*j)) {
+            let mut d = model.disagreement_sum[into * k + from] / recorded;
+            for f in window {
+                d = d.max(displacement2(
+                    &f.transforms[into],
+                    &f.transforms[from],
+                    &model.gauss[from],
+                ));
+            }
+            let cost = mass[from] * d;
+            if d <= limit2 && best.is_none_or(|b| cost < b.0) {
+                best = Some((cost, into, from));
+            }
+        }
+    }
+    best.map(|b| (b.1, b.2))
+}
+
 /// Merges part `from` into part `into`: π adds up, the Gaussian is moment-matched, each
 /// vertex keeps the better of the two parts' motion evidence. `from` is retired.
 pub(crate) fn merge(prob: &Problem, model: &mut Model, into: usize, from: usize) {
@@ -358,10 +435,12 @@ pub(crate) fn merge(prob: &Problem, model: &mut Model, into: usize, from: usize)
         row[into] = row[into].max(row[from]);
     }
     for x in 0..k {
-        let a = model.disagreement[into * k + x].max(model.disagreement[from * k + x]);
-        model.disagreement[into * k + x] = a;
-        let b = model.disagreement[x * k + into].max(model.disagreement[x * k + from]);
-        model.disagreement[x * k + into] = b;
+        for d in [&mut model.disagreement, &mut model.disagreement_sum] {
+            let a = d[into * k + x].max(d[from * k + x]);
+            d[into * k + x] = a;
+            let b = d[x * k + into].max(d[x * k + from]);
+            d[x * k + into] = b;
+        }
     }
     model.retired[from] = true;
     model.log_pi[from] = Real::NEG_INFINITY;
@@ -953,5 +1032,42 @@ mod tests {
             bend29
         );
         assert!((history[0].apply(&p) - p).norm() < 1e-9);
+    }
+
+    #[test]
+    fn parts_that_always_agreed_merge_once_the_sequence_has_moved() {
+        let (x, frames, _) = bent_bar();
+        let params = params(3);
+        let prob = Problem::new(&x, &[], &frames, &params);
+        let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
+        let k = 3;
+        model.sigma2 = vec![prob.sigma2_floor(); k];
+        let far = (0.2 * prob.diag).powi(2);
+        let near = (0.001 * prob.diag).powi(2);
+        // Parts 1 and 2 moved together over 20 frames; part 0 moved far from both.
+        model.frames_recorded = 20;
+        model.disagreement = vec![far; k * k];
+        model.disagreement_sum = vec![20.0 * far; k * k];
+        for (i, j) in [(1, 2), (2, 1)] {
+            model.disagreement[i * k + j] = near;
+            model.disagreement_sum[i * k + j] = 20.0 * near;
+        }
+        let window = window_of(vec![RigidTransform::identity(); k]);
+        let gamma = gamma_on_part(x.len(), 1);
+        let gammas = std::slice::from_ref(&gamma);
+        let free = [false; 3];
+        let merged = plan_agreeing_merge(&prob, &model, &window, gammas, &free, 20);
+        assert!(matches!(merged, Some((1, 2)) | Some((2, 1))), "{merged:?}");
+        // Not before the sequence is 10 frames long, nor while nothing has moved.
+        assert_eq!(
+            plan_agreeing_merge(&prob, &model, &window, gammas, &free, 5),
+            None
+        );
+        let mut still = model.clone();
+        still.disagreement = vec![near; k * k];
+        assert_eq!(
+            plan_agreeing_merge(&prob, &still, &window, gammas, &free, 20),
+            None
+        );
     }
 }

@@ -98,6 +98,8 @@ pub struct FrameResult {
     pub outlier_rate: Real,
     /// EM iterations run when the frame entered the window.
     pub iterations: usize,
+    /// Parts in use (not retired) after that EM and the part moves.
+    pub parts: usize,
     /// Why that EM stopped.
     pub stop_reason: StopReason,
     /// Log-likelihood of the window at the end of that EM.

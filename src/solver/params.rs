@@ -139,6 +139,16 @@ pub struct SolverParams {
     /// `1/|V|`, so that a densely meshed small region pulls more matches than its area
     /// warrants. Falls back to `1/|V|` for a mesh without triangles.
     pub area_prior: bool,
+    /// Learn the number of parts (issue 6, part 5): `clusters` becomes an upper bound, and
+    /// after each frame two parts whose motions agreed within the noise over the whole
+    /// sequence so far (and the window) are merged, once something in the sequence has
+    /// moved; the freed slot is there for the split and birth moves when parts that moved
+    /// together start to move apart. [`super::FrameResult::parts`] reports the number of
+    /// parts in use per frame. Default `false`: K parts throughout. Experimental: from
+    /// twice the true count it does not find the true count yet (the cylinder from 6
+    /// parts ends with 5, the dancer from 26 with 21: small fringe parts split off and
+    /// stay), and tracks worse than the true count.
+    pub learn_parts: bool,
 }
 
 /// Mean-field sweeps of the smoothness term per E-step.
@@ -173,6 +183,7 @@ impl Default for SolverParams {
             spatial_weight: 1.0,
             motion_prior: 0.0,
             area_prior: false,
+            learn_parts: false,
         }
     }
 }

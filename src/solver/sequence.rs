@@ -13,8 +13,8 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::moves::{
-    SplitPlan, merge, plan_birth_missing, plan_birth_outliers, plan_merge, plan_split,
-    record_disagreement, refit_history, split,
+    SplitPlan, merge, plan_agreeing_merge, plan_birth_missing, plan_birth_outliers, plan_merge,
+    plan_split, record_disagreement, refit_history, split,
 };
 use super::mstep::{DEAD_MASS, m_step};
 use super::output::{
@@ -55,6 +55,8 @@ pub(crate) fn initial_model(prob: &Problem, rng: &mut ChaCha8Rng) -> Model {
         reseeds: vec![0; k],
         evidence: vec![0.0; prob.x.len() * k],
         disagreement: vec![0.0; k * k],
+        disagreement_sum: vec![0.0; k * k],
+        frames_recorded: 0,
     }
 }
 
@@ -73,6 +75,7 @@ struct Finalized {
 /// The EM run of a frame entering the window.
 struct EntryRun {
     iterations: usize,
+    parts: usize,
     stop_reason: StopReason,
     log_likelihood: Real,
     trace: Vec<Real>,
@@ -218,6 +221,7 @@ pub(crate) fn run(
         }
         runs[ordinal] = Some(EntryRun {
             iterations: trace.len(),
+            parts: model.retired.iter().filter(|r| !**r).count(),
             stop_reason,
             log_likelihood: *trace.last().expect("at least one iteration"),
             trace,
@@ -243,6 +247,7 @@ pub(crate) fn run(
                 sigma: fin.sigma,
                 outlier_rate: fin.alpha,
                 iterations: run.iterations,
+                parts: run.parts,
                 stop_reason: run.stop_reason,
                 log_likelihood: run.log_likelihood,
                 log_likelihood_trace: run.trace,
@@ -321,6 +326,21 @@ fn part_moves(
         })
     };
     let blocked: Vec<bool> = (0..prob.k).map(cooling).collect();
+    let mut merged_agreeing = false;
+    if prob.params.learn_parts {
+        let seen = window.back().expect("window is not empty").ordinal + 1;
+        let frames: &[WindowFrame] = window.make_contiguous();
+        if let Some((into, from)) = plan_agreeing_merge(prob, model, frames, gammas, &blocked, seen)
+        {
+            merge(prob, model, into, from);
+            events.push(PartEvent {
+                frame,
+                part: from,
+                kind: PartEventKind::Merged { into },
+            });
+            merged_agreeing = true;
+        }
+    }
     // NOTE: keeping recently split parts out of merges too (they ping-pong: a child is
     // merged back into its parent two frames later to free a slot elsewhere) was
     // measured worse on the dancer (seeds 1–3, worst soft error 5.0 / 2.3 / 1.5 % against
@@ -345,7 +365,7 @@ fn part_moves(
         plan(prob, model, frames, gammas).and_then(|p| usable(&p).map(|m| (p, m)))
     });
     let Some((plan, merge_pair)) = chosen else {
-        return false;
+        return merged_agreeing;
     };
     let (child, merged) = match (free, merge_pair) {
         (Some(free), _) => (free, false),
@@ -358,13 +378,13 @@ fn part_moves(
             });
             (from, true)
         }
-        (None, None) => return false,
+        (None, None) => return merged_agreeing,
     };
     // The one motion both sides had, in the oldest window frame.
     let compromise_oldest = window[0].transforms[plan.part];
     if !split(prob, model, window.make_contiguous(), &plan, child) {
         // A merge alone still changed the model.
-        return merged;
+        return merged || merged_agreeing;
     }
     copy_history(finalized, &[(child, plan.part)]);
     let oldest = &window[0];

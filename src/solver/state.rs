@@ -182,6 +182,11 @@ pub(crate) struct Model {
     /// motions over part j's region in the frames final so far (see
     /// [`super::moves::record_disagreement`]).
     pub disagreement: Vec<Real>,
+    /// The same displacements summed over the frames final so far (their mean is what
+    /// [`super::moves::plan_agreeing_merge`] reads)...
+    pub disagreement_sum: Vec<Real>,
+    /// ...and the number of those frames.
+    pub frames_recorded: usize,
 }
 
 impl Model {
@@ -193,11 +198,15 @@ impl Model {
             row[j] = row[owner];
         }
         for x in 0..k {
-            self.disagreement[j * k + x] = self.disagreement[owner * k + x];
-            self.disagreement[x * k + j] = self.disagreement[x * k + owner];
+            for d in [&mut self.disagreement, &mut self.disagreement_sum] {
+                d[j * k + x] = d[owner * k + x];
+                d[x * k + j] = d[x * k + owner];
+            }
         }
-        self.disagreement[j * k + owner] = 0.0;
-        self.disagreement[owner * k + j] = 0.0;
+        for d in [&mut self.disagreement, &mut self.disagreement_sum] {
+            d[j * k + owner] = 0.0;
+            d[owner * k + j] = 0.0;
+        }
     }
 }
 

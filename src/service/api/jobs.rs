@@ -154,6 +154,10 @@ pub struct ParamsDoc {
     /// Vertex prior by surface area (a third of each vertex's triangles) instead of 1/|V|
     /// (default false: the paper's model).
     area_prior: Option<bool>,
+    /// Experimental: learn the number of parts, `clusters` being an upper bound; parts
+    /// whose motions agree within the noise merge (default false). Measured not yet to
+    /// find the true count (cylinder from 6: 5 parts; dancer from 26: 21).
+    learn_parts: Option<bool>,
 }
 
 /// A job submission.
@@ -786,7 +790,8 @@ async fn succeeded_job(state: &AppState, owner: &Owner, id: &str) -> ApiResult<J
     params(("id" = String, Path, description = "Job id")),
     responses(
         (status = 200, description = "The result document: `job_id`, `vertex_count`, `clusters`, \
-          `parts`, `weights` (V rows of K), `labels`, `frames` (transforms and fit statistics)",
+          `parts`, `weights` (V rows of K), `labels`, `frames` (transforms, fit statistics and the \
+          number of parts in use)",
          body = Object),
         (status = 404, description = "No such job", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The job has not succeeded (yet)", body = Problem, content_type = "application/problem+json"),
