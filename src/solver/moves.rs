@@ -346,14 +346,15 @@ const AGREE_MIN_FRAMES: usize = 10;
 /// Two parts agree when their motions stay within this many σ of each other...
 const AGREE_SIGMAS: Real = 3.0;
 /// ...or within this fraction of the diagonal, whichever is larger.
-const AGREE_DISTANCE: Real = 0.01;
+const AGREE_DISTANCE: Real = 0.02;
 /// Agreement only counts once some pair of parts has moved this many times further apart.
 const AGREE_CONTRAST: Real = 10.0;
 
 /// With [`super::SolverParams::learn_parts`]: the pair `(into, from)` of active parts whose
 /// motions agreed within the noise over the frames so far and the window (the mean over
 /// the past frames, and the largest in the window, of the mean squared displacement of
-/// `from`'s region within `max(3σ, AGREE_DISTANCE × the diagonal)`²),
+/// `from`'s region within `max(3σ, 2 % of the diagonal)`²; 1 % left the dancer with 21
+/// of 26 parts, 0.5 % and the running maximum instead of the mean with 24),
 /// once the sequence is at least 10 frames long and some pair of parts has moved ten
 /// times further apart than that (agreement is not evidence while nothing moves). The
 /// cheapest by observation mass × displacement. A part that agrees now and moves apart
@@ -1042,7 +1043,7 @@ mod tests {
         let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let k = 3;
         model.sigma2 = vec![prob.sigma2_floor(); k];
-        let far = (0.2 * prob.diag).powi(2);
+        let far = (0.3 * prob.diag).powi(2);
         let near = (0.001 * prob.diag).powi(2);
         // Parts 1 and 2 moved together over 20 frames; part 0 moved far from both.
         model.frames_recorded = 20;

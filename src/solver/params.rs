@@ -145,9 +145,10 @@ pub struct SolverParams {
     /// moved; the freed slot is there for the split and birth moves when parts that moved
     /// together start to move apart. [`super::FrameResult::parts`] reports the number of
     /// parts in use per frame. Default `false`: K parts throughout. Experimental: from
-    /// twice the true count it does not find the true count yet (the cylinder from 6
-    /// parts ends with 5, the dancer from 26 with 21: small fringe parts split off and
-    /// stay), and tracks worse than the true count.
+    /// twice the true count it finds the true count only sometimes (the cylinder from 6
+    /// parts ends with 5 or 3 parts at seeds 1 and 2, the dancer from 26 with 12 or 16:
+    /// small fringe parts split off and stay), and mostly tracks worse than the true
+    /// count (dancer seed 1 is the exception: 1.06 % against 1.65 %).
     pub learn_parts: bool,
 }
 

@@ -155,8 +155,8 @@ pub struct ParamsDoc {
     /// (default false: the paper's model).
     area_prior: Option<bool>,
     /// Experimental: learn the number of parts, `clusters` being an upper bound; parts
-    /// whose motions agree within the noise merge (default false). Measured not yet to
-    /// find the true count (cylinder from 6: 5 parts; dancer from 26: 21).
+    /// whose motions agree within the noise merge (default false). Measured to find the
+    /// true count only sometimes (cylinder from 6: 5 or 3 parts; dancer from 26: 12 or 16).
     learn_parts: Option<bool>,
 }
 
