@@ -15,6 +15,9 @@
 //! ([`plan_merge`]: the largest displacement between the two parts' motions over the
 //! whole sequence so far stays within [`super::SolverParams::merge_distance`]).
 
+use kiddo::SquaredEuclidean;
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
+
 use super::estep::{Gamma, Spatial, argmax, rotations};
 use super::procrustes::Moments;
 use super::spatial::{SpatialGaussian, log_sum_exp, weighted_gaussian};
@@ -282,6 +285,31 @@ fn two_motions(
     })
 }
 
+/// Each part's observation mass `Σ γ` over the window's γ-tables.
+fn part_mass(gammas: &[Gamma], k: usize) -> Vec<Real> {
+    let mut mass = vec![0.0; k];
+    for gamma in gammas {
+        for o in 0..gamma.count.len() {
+            for ((_, j), g) in gamma.entries(o) {
+                mass[j] += g;
+            }
+        }
+    }
+    mass
+}
+
+/// The largest of `past` and, in every window frame, [`displacement2`] of part `from`'s
+/// region carried by `into`'s motion instead of its own.
+fn in_window(model: &Model, window: &[WindowFrame], into: usize, from: usize, past: Real) -> Real {
+    window.iter().fold(past, |d, f| {
+        d.max(displacement2(
+            &f.transforms[into],
+            &f.transforms[from],
+            &model.gauss[from],
+        ))
+    })
+}
+
 /// The pair `(into, from)` of active parts whose motions stayed closest over the sequence
 /// so far and the window (part `from`'s region carried by `into`'s motion), if within
 /// [`super::SolverParams::merge_distance`] and if the merge costs less than `plan` saves:
@@ -302,14 +330,7 @@ pub(crate) fn plan_merge(
     let k = prob.k;
     let exclude = plan.part;
     let limit2 = (prob.params.merge_distance * prob.diag).powi(2);
-    let mut mass = vec![0.0; k];
-    for gamma in gammas {
-        for o in 0..gamma.count.len() {
-            for ((_, j), g) in gamma.entries(o) {
-                mass[j] += g;
-            }
-        }
-    }
+    let mass = part_mass(gammas, k);
     let mut best: Option<(Real, Real, usize, usize)> = None;
     for from in 0..k {
         if from == exclude || model.retired[from] || blocked[from] {
@@ -319,14 +340,13 @@ pub(crate) fn plan_merge(
             if into == from || into == exclude || model.retired[into] || blocked[into] {
                 continue;
             }
-            let mut d = model.disagreement[into * k + from];
-            for f in window {
-                d = d.max(displacement2(
-                    &f.transforms[into],
-                    &f.transforms[from],
-                    &model.gauss[from],
-                ));
-            }
+            let d = in_window(
+                model,
+                window,
+                into,
+                from,
+                model.disagreement[into * k + from],
+            );
             let cost = mass[from] * d;
             if d > limit2 || !(cost < plan.gain) {
                 continue;
@@ -388,26 +408,13 @@ pub(crate) fn plan_agreeing_merge(
     if widest < AGREE_CONTRAST * AGREE_CONTRAST * limit2 {
         return None;
     }
-    let mut mass = vec![0.0; k];
-    for gamma in gammas {
-        for o in 0..gamma.count.len() {
-            for ((_, j), g) in gamma.entries(o) {
-                mass[j] += g;
-            }
-        }
-    }
+    let mass = part_mass(gammas, k);
     let recorded = model.frames_recorded.max(1) as Real;
     let mut best: Option<(Real, usize, usize)> = None;
     for from in (0..k).filter(|j| active(*j)) {
         for into in (0..k).filter(|j| *j != from && active(*j)) {
-            let mut d = model.disagreement_sum[into * k + from] / recorded;
-            for f in window {
-                d = d.max(displacement2(
-                    &f.transforms[into],
-                    &f.transforms[from],
-                    &model.gauss[from],
-                ));
-            }
+            let past = model.disagreement_sum[into * k + from] / recorded;
+            let d = in_window(model, window, into, from, past);
             let cost = mass[from] * d;
             if d <= limit2 && best.is_none_or(|b| cost < b.0) {
                 best = Some((cost, into, from));
@@ -519,15 +526,10 @@ fn trimmed_icp(
     start: RigidTransform,
     iterations: usize,
 ) -> Option<(RigidTransform, Real)> {
-    use kiddo::SquaredEuclidean;
-    use kiddo::immutable::float::kdtree::ImmutableKdTree;
-
     if vertices.is_empty() || targets.is_empty() {
         return None;
     }
-    let as_array = |p: &Vec3| [p.x, p.y, p.z];
-    let arr: Vec<[Real; 3]> = targets.iter().map(as_array).collect();
-    let tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&arr);
+    let tree = point_tree(targets.iter().copied());
     let mut t = start;
     let mut median = Real::INFINITY;
     for i in 0..=iterations {
@@ -616,70 +618,135 @@ pub(crate) fn refit_history<'h>(
     }
 }
 
+/// A k-d tree over points.
+type PointTree = ImmutableKdTree<Real, u32, 3, 32>;
+
+fn as_array(p: &Vec3) -> [Real; 3] {
+    [p.x, p.y, p.z]
+}
+
+fn point_tree(points: impl Iterator<Item = Vec3>) -> PointTree {
+    let arr: Vec<[Real; 3]> = points.map(|p| as_array(&p)).collect();
+    PointTree::new_from_slice(&arr)
+}
+
+/// What both births read from the newest frame, computed once for the two: the
+/// observations it calls outliers, each vertex's most likely part, where that part carries
+/// the vertex, that position's distance to the nearest observation, and the median of
+/// those distances (the vertex spacing as the frame samples it).
+pub(crate) struct BirthScene<'a> {
+    frame: &'a WindowFrame,
+    outliers: Vec<Vec3>,
+    beta_best: Vec<usize>,
+    moved: Vec<Vec3>,
+    gap: Vec<Real>,
+    spacing: Real,
+    observations: PointTree,
+}
+
+impl<'a> BirthScene<'a> {
+    /// `None` when the newest frame has too few outliers for a birth.
+    pub fn new(
+        prob: &Problem,
+        model: &Model,
+        window: &'a [WindowFrame],
+        gammas: &[Gamma],
+    ) -> Option<Self> {
+        let frame = window.last()?;
+        let gamma = gammas.last()?;
+        let points = &prob.frames[frame.index].points;
+        let outliers: Vec<Vec3> = points
+            .iter()
+            .zip(&gamma.outlier)
+            .filter(|(_, g)| **g > 0.5)
+            .map(|(p, _)| *p)
+            .collect();
+        if outliers.len() < MIN_BIRTH_POINTS {
+            return None;
+        }
+        let beta_best: Vec<usize> = Spatial::compute(prob, model)
+            .beta
+            .chunks(prob.k)
+            .map(argmax)
+            .collect();
+        let rot = rotations(frame);
+        let moved: Vec<Vec3> = (0..prob.x.len())
+            .map(|v| rot[beta_best[v]] * prob.x[v] + frame.transforms[beta_best[v]].translation)
+            .collect();
+        let observations = point_tree(points.iter().copied());
+        let mut scene = Self {
+            frame,
+            outliers,
+            beta_best,
+            moved,
+            gap: Vec::new(),
+            spacing: 0.0,
+            observations,
+        };
+        scene.gap = scene
+            .moved
+            .iter()
+            .map(|p| scene.nearest_observation(p))
+            .collect();
+        scene.spacing = median_of(scene.gap.clone()).max(prob.sigma2_floor().sqrt());
+        Some(scene)
+    }
+
+    fn nearest_observation(&self, p: &Vec3) -> Real {
+        self.observations
+            .nearest_one::<SquaredEuclidean>(&as_array(p))
+            .distance
+            .sqrt()
+    }
+
+    /// The plan of a birth of `leave` from `part` with motion `t` in the newest frame.
+    fn plan(
+        &self,
+        window: &[WindowFrame],
+        part: usize,
+        (keep, leave): (Vec<usize>, Vec<usize>),
+        t: RigidTransform,
+        gain: Real,
+    ) -> SplitPlan {
+        let kept: Vec<RigidTransform> = window.iter().map(|f| f.transforms[part]).collect();
+        let mut transforms = kept.clone();
+        *transforms.last_mut().expect("window is not empty") = t;
+        let weighted = |side: Vec<usize>| side.into_iter().map(|v| (v, 1.0)).collect();
+        SplitPlan {
+            part,
+            keep: weighted(keep),
+            leave: weighted(leave),
+            gain,
+            transforms,
+            kept_transforms: kept,
+        }
+    }
+}
+
 /// Birth by missing vertices: a part that sheds a region the newest frame no longer sees
-/// where the part carries it,
-/// while observations it cannot explain (called outliers) appear nearby: an upper arm and
-/// forearm learned as one part, once the elbow bends. The missing vertices are registered
-/// rigidly onto the outlier observations (trimmed ICP from the part's own motion); if
-/// that explains them, the region becomes a new part.
+/// where the part carries it, while observations it cannot explain (called outliers)
+/// appear nearby: an upper arm and forearm learned as one part, once the elbow bends. The
+/// missing vertices are registered rigidly onto the outlier observations (trimmed ICP from
+/// the part's own motion); if that explains them, the region becomes a new part.
 pub(crate) fn plan_birth_missing(
     prob: &Problem,
     model: &Model,
     window: &[WindowFrame],
-    gammas: &[Gamma],
+    scene: &BirthScene,
 ) -> Option<SplitPlan> {
-    use kiddo::SquaredEuclidean;
-    use kiddo::immutable::float::kdtree::ImmutableKdTree;
-
-    let frame = window.last()?;
-    let gamma = gammas.last()?;
-    let points = &prob.frames[frame.index].points;
-    let outliers: Vec<Vec3> = points
-        .iter()
-        .zip(&gamma.outlier)
-        .filter(|(_, g)| **g > 0.5)
-        .map(|(p, _)| *p)
-        .collect();
-    if outliers.len() < MIN_BIRTH_POINTS {
-        return None;
-    }
-    // Each vertex's most likely part.
-    let beta_best: Vec<usize> = Spatial::compute(prob, model)
-        .beta
-        .chunks(prob.k)
-        .map(argmax)
-        .collect();
-    let as_array = |p: &Vec3| [p.x, p.y, p.z];
-    let all: Vec<[Real; 3]> = points.iter().map(as_array).collect();
-    let tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&all);
-    let rot = rotations(frame);
-    let moved = |v: usize, j: usize| rot[j] * prob.x[v] + frame.transforms[j].translation;
-    let gap: Vec<Real> = (0..prob.x.len())
-        .map(|v| {
-            let p = moved(v, beta_best[v]);
-            tree.nearest_one::<SquaredEuclidean>(&as_array(&p))
-                .distance
-                .sqrt()
-        })
-        .collect();
-    let spacing = median_of(gap.clone()).max(prob.sigma2_floor().sqrt());
+    let far = |v: usize| scene.gap[v] > BIRTH_GAP * scene.spacing;
     let mut missing_per_part = vec![0usize; prob.k];
-    for (v, d) in gap.iter().enumerate() {
-        if *d > BIRTH_GAP * spacing {
-            missing_per_part[beta_best[v]] += 1;
-        }
+    for v in (0..prob.x.len()).filter(|v| far(*v)) {
+        missing_per_part[scene.beta_best[v]] += 1;
     }
     let part = (0..prob.k).filter(|j| !model.retired[*j]).max_by(|a, b| {
         missing_per_part[*a]
             .cmp(&missing_per_part[*b])
             .then(b.cmp(a))
     })?;
-    let missing: Vec<usize> = (0..prob.x.len())
-        .filter(|v| beta_best[*v] == part && gap[*v] > BIRTH_GAP * spacing)
-        .collect();
-    let rest: Vec<usize> = (0..prob.x.len())
-        .filter(|v| beta_best[*v] == part && gap[*v] <= BIRTH_GAP * spacing)
-        .collect();
+    let (missing, rest): (Vec<usize>, Vec<usize>) = (0..prob.x.len())
+        .filter(|v| scene.beta_best[*v] == part)
+        .partition(|v| far(*v));
     if missing.len() < MIN_BIRTH_VERTICES || rest.len() < MIN_SPLIT_VERTICES {
         return None;
     }
@@ -687,166 +754,94 @@ pub(crate) fn plan_birth_missing(
     let (t, median) = trimmed_icp(
         prob,
         &missing,
-        &outliers,
-        frame.transforms[part],
+        &scene.outliers,
+        scene.frame.transforms[part],
         BIRTH_ITERATIONS,
     )?;
-    if !(median <= BIRTH_FIT * spacing) {
+    if !(median <= BIRTH_FIT * scene.spacing) {
         return None;
     }
-    let kept: Vec<RigidTransform> = window.iter().map(|f| f.transforms[part]).collect();
-    let mut transforms = kept.clone();
-    *transforms.last_mut().expect("window is not empty") = t;
-    let leave: Vec<(usize, Real)> = missing.into_iter().map(|v| (v, 1.0)).collect();
-    let gain = leave.len() as Real * (prob.params.merge_distance * prob.diag).powi(2);
-    Some(SplitPlan {
-        part,
-        keep: rest.into_iter().map(|v| (v, 1.0)).collect(),
-        leave,
-        gain,
-        transforms,
-        kept_transforms: kept,
-    })
+    let gain = missing.len() as Real * (prob.params.merge_distance * prob.diag).powi(2);
+    Some(scene.plan(window, part, (rest, missing), t, gain))
 }
 
 /// Birth by outliers, when [`plan_birth_missing`] finds no missing region (on exact data a
 /// compromise part can stay near enough to every observation): a part that carries a
-/// region where the newest frame has observations it calls outliers nearby: an upper arm and forearm learned as one part, once the elbow bends. The
-/// outliers are registered rigidly onto the part's vertices (trimmed ICP from the part's
-/// own motion, each outlier matched to its nearest vertex: the outliers see only the
-/// region that moved away, so the data is matched to the model, not the other way round).
-/// If that explains them, the part's vertices that the registered motion brings nearer to
-/// the frame's observations than the part's own motion does become a new part.
+/// region where the newest frame has observations it calls outliers nearby. The outliers
+/// are registered rigidly onto the part's vertices (trimmed ICP from the part's own
+/// motion, each outlier matched to its nearest vertex: the outliers see only the region
+/// that moved away, so the data is matched to the model, not the other way round). If that
+/// explains them, the part's vertices that the registered motion brings nearer to the
+/// frame's observations than the part's own motion does become a new part.
 pub(crate) fn plan_birth_outliers(
     prob: &Problem,
     model: &Model,
     window: &[WindowFrame],
-    gammas: &[Gamma],
+    scene: &BirthScene,
 ) -> Option<SplitPlan> {
-    use kiddo::SquaredEuclidean;
-    use kiddo::immutable::float::kdtree::ImmutableKdTree;
-
-    let frame = window.last()?;
-    let gamma = gammas.last()?;
-    let points = &prob.frames[frame.index].points;
-    let outliers: Vec<Vec3> = points
-        .iter()
-        .zip(&gamma.outlier)
-        .filter(|(_, g)| **g > 0.5)
-        .map(|(p, _)| *p)
-        .collect();
-    if outliers.len() < MIN_BIRTH_POINTS {
-        return None;
-    }
-    // Each vertex's most likely part, and where that part carries it.
-    let beta_best: Vec<usize> = Spatial::compute(prob, model)
-        .beta
-        .chunks(prob.k)
-        .map(argmax)
-        .collect();
-    let as_array = |p: &Vec3| [p.x, p.y, p.z];
-    let rot = rotations(frame);
-    let moved: Vec<Vec3> = (0..prob.x.len())
-        .map(|v| rot[beta_best[v]] * prob.x[v] + frame.transforms[beta_best[v]].translation)
-        .collect();
-    let all: Vec<[Real; 3]> = points.iter().map(as_array).collect();
-    let tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&all);
-    let nearest_observation = |p: &Vec3| {
-        tree.nearest_one::<SquaredEuclidean>(&as_array(p))
-            .distance
-            .sqrt()
-    };
-    let spacing =
-        median_of(moved.iter().map(nearest_observation).collect()).max(prob.sigma2_floor().sqrt());
+    let outliers = &scene.outliers;
     // The part whose vertices are nearest to most outliers.
-    let moved_arr: Vec<[Real; 3]> = moved.iter().map(as_array).collect();
-    let vertex_tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&moved_arr);
+    let vertex_tree = point_tree(scene.moved.iter().copied());
     let mut near_part = vec![0usize; prob.k];
-    for o in &outliers {
+    for o in outliers {
         let v = vertex_tree
             .nearest_one::<SquaredEuclidean>(&as_array(o))
             .item as usize;
-        near_part[beta_best[v]] += 1;
+        near_part[scene.beta_best[v]] += 1;
     }
     let part = (0..prob.k)
         .filter(|j| !model.retired[*j])
         .max_by(|a, b| near_part[*a].cmp(&near_part[*b]).then(b.cmp(a)))?;
     let region: Vec<usize> = (0..prob.x.len())
-        .filter(|v| beta_best[*v] == part)
+        .filter(|v| scene.beta_best[*v] == part)
         .collect();
     if near_part[part] < MIN_BIRTH_POINTS || region.len() < MIN_BIRTH_VERTICES + MIN_SPLIT_VERTICES
     {
         return None;
     }
-    // Trimmed ICP of the outliers onto the part's vertices, from the part's motion.
-    let own = frame.transforms[part];
-    let mut t = own;
-    let mut median = Real::INFINITY;
+    // Trimmed ICP of the outliers onto the part's vertices, from the part's motion; the
+    // last pass only measures each outlier's distance under the final motion.
+    let mut t = scene.frame.transforms[part];
+    let mut distance2 = Vec::new();
     for i in 0..=BIRTH_ITERATIONS {
         let r = t.matrix();
-        let region_arr: Vec<[Real; 3]> = region
+        let region_tree = point_tree(region.iter().map(|v| r * prob.x[*v] + t.translation));
+        let matches: Vec<(usize, Real)> = outliers
             .iter()
-            .map(|v| as_array(&(r * prob.x[*v] + t.translation)))
-            .collect();
-        let region_tree = ImmutableKdTree::<Real, u32, 3, 32>::new_from_slice(&region_arr);
-        let matches: Vec<(usize, usize, Real)> = outliers
-            .iter()
-            .enumerate()
-            .map(|(o, p)| {
+            .map(|p| {
                 let nn = region_tree.nearest_one::<SquaredEuclidean>(&as_array(p));
-                (region[nn.item as usize], o, nn.distance)
+                (region[nn.item as usize], nn.distance)
             })
             .collect();
-        let median2 = median_of(matches.iter().map(|m| m.2).collect());
-        median = median2.sqrt();
+        distance2 = matches.iter().map(|m| m.1).collect();
         if i == BIRTH_ITERATIONS {
             break;
         }
+        let median2 = median_of(distance2.clone());
         let mut m = Moments::new(Vec3::zeros(), t.translation);
-        for (v, o, d2) in &matches {
+        for ((v, d2), o) in matches.iter().zip(outliers) {
             if *d2 <= 4.0 * median2 {
-                m.add(1.0, &prob.x[*v], &outliers[*o]);
+                m.add(1.0, &prob.x[*v], o);
             }
         }
         t = m.solve(super::mstep::MIN_FIT_MASS)?;
     }
-    if !(median <= BIRTH_FIT * spacing) {
+    let reach = BIRTH_FIT * scene.spacing;
+    if !(median_of(distance2.clone()).sqrt() <= reach) {
         return None;
     }
     // The vertices the new motion places better, and near an observation.
     let rt = t.matrix();
-    let (mut leave, mut keep) = (Vec::new(), Vec::new());
-    for &v in &region {
-        let there = nearest_observation(&(rt * prob.x[v] + t.translation));
-        if there < nearest_observation(&moved[v]) && there <= BIRTH_GAP * spacing {
-            leave.push((v, 1.0));
-        } else {
-            keep.push((v, 1.0));
-        }
-    }
+    let (leave, keep): (Vec<usize>, Vec<usize>) = region.iter().partition(|v| {
+        let there = scene.nearest_observation(&(rt * prob.x[**v] + t.translation));
+        there < scene.gap[**v] && there <= BIRTH_GAP * scene.spacing
+    });
     if leave.len() < MIN_BIRTH_VERTICES || keep.len() < MIN_SPLIT_VERTICES {
         return None;
     }
-    let kept: Vec<RigidTransform> = window.iter().map(|f| f.transforms[part]).collect();
-    let mut transforms = kept.clone();
-    *transforms.last_mut().expect("window is not empty") = t;
-    let explained = outliers
-        .iter()
-        .filter(|o| {
-            region
-                .iter()
-                .any(|v| (rt * prob.x[*v] + t.translation - **o).norm() <= BIRTH_FIT * spacing)
-        })
-        .count();
+    let explained = distance2.iter().filter(|d2| d2.sqrt() <= reach).count();
     let gain = explained as Real * (prob.params.merge_distance * prob.diag).powi(2);
-    Some(SplitPlan {
-        part,
-        keep,
-        leave,
-        gain,
-        transforms,
-        kept_transforms: kept,
-    })
+    Some(scene.plan(window, part, (keep, leave), t, gain))
 }
 
 #[cfg(test)]

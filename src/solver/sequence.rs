@@ -13,8 +13,8 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::moves::{
-    SplitPlan, merge, plan_agreeing_merge, plan_birth_missing, plan_birth_outliers, plan_merge,
-    plan_split, record_disagreement, refit_history, split,
+    BirthScene, SplitPlan, merge, plan_agreeing_merge, plan_birth_missing, plan_birth_outliers,
+    plan_merge, plan_split, record_disagreement, refit_history, split,
 };
 use super::mstep::{DEAD_MASS, m_step};
 use super::output::{
@@ -359,11 +359,17 @@ fn part_moves(
             None => plan_merge(prob, model, frames, gammas, plan, &no_block).map(Some),
         }
     };
-    // The residual split first; a birth when that finds nothing it can do.
-    let planners = [plan_split, plan_birth_missing, plan_birth_outliers];
-    let chosen = planners.iter().find_map(|plan| {
-        plan(prob, model, frames, gammas).and_then(|p| usable(&p).map(|m| (p, m)))
-    });
+    let with_slot = |p: SplitPlan| usable(&p).map(|m| (p, m));
+    // The residual split first; a birth when that finds nothing it can do (the two births
+    // share what they read from the newest frame).
+    let chosen = plan_split(prob, model, frames, gammas)
+        .and_then(with_slot)
+        .or_else(|| {
+            let scene = BirthScene::new(prob, model, frames, gammas)?;
+            plan_birth_missing(prob, model, frames, &scene)
+                .and_then(with_slot)
+                .or_else(|| plan_birth_outliers(prob, model, frames, &scene).and_then(with_slot))
+        });
     let Some((plan, merge_pair)) = chosen else {
         return merged_agreeing;
     };
@@ -386,7 +392,8 @@ fn part_moves(
         // A merge alone still changed the model.
         return merged || merged_agreeing;
     }
-    copy_history(finalized, &[(child, plan.part)]);
+    // Both sides' past frames, which held the one motion: re-fitted to each side's own
+    // vertices (every final frame gets both sides' transforms, so no copy is needed).
     let oldest = &window[0];
     let leave: Vec<usize> = plan.leave.iter().map(|(v, _)| *v).collect();
     let keep: Vec<usize> = plan.keep.iter().map(|(v, _)| *v).collect();
