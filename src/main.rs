@@ -18,7 +18,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use rigidity::evaluation::evaluate;
-use rigidity::solver::{Silent, SolverParams, solve};
+use rigidity::solver::{PartStatus, Silent, SolverParams, solve};
 use rigidity::synth::{arm, cylinder, dancer};
 
 #[derive(Parser, Debug)]
@@ -121,6 +121,9 @@ struct EvaluateArgs {
     /// Learn the number of parts: --clusters is an upper bound.
     #[arg(long)]
     learn_parts: bool,
+    /// Parts in use at the start (0: all of --clusters); the others are free slots.
+    #[arg(long, default_value_t = 0)]
+    initial_parts: usize,
     /// One σ per part instead of a shared one.
     #[arg(long)]
     per_part_sigma: bool,
@@ -176,6 +179,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         motion_prior: a.motion_prior.unwrap_or(d.motion_prior),
         area_prior: a.area_prior,
         learn_parts: a.learn_parts,
+        initial_parts: a.initial_parts,
         ..d
     };
     let start = Instant::now();
@@ -194,11 +198,15 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
     );
     let counts: Vec<usize> = out.frames.iter().map(|f| f.parts).collect();
     println!(
-        "parts in use: first frame {}, last frame {}, fewest {}, most {}",
+        "parts in use: first frame {}, last frame {}, fewest {}, most {}; in the result {}",
         counts.first().copied().unwrap_or(0),
         counts.last().copied().unwrap_or(0),
         counts.iter().min().copied().unwrap_or(0),
-        counts.iter().max().copied().unwrap_or(0)
+        counts.iter().max().copied().unwrap_or(0),
+        out.parts
+            .iter()
+            .filter(|p| p.status == PartStatus::Active)
+            .count()
     );
     for e in &out.events {
         println!("frame {:>4}: part {:>2} {:?}", e.frame, e.part, e.kind);

@@ -3,7 +3,10 @@
 //! reference bounding-box diagonal.
 
 use rigidity::evaluation::{Evaluation, evaluate};
-use rigidity::solver::{PartEvent, PartEventKind, Silent, SolverParams, solve};
+use rigidity::solver::{
+    AUTO_CLUSTERS, PartEvent, PartEventKind, PartStatus, Silent, SolverParams,
+    expand_auto_clusters, solve,
+};
 use rigidity::synth::{SynthOptions, SynthSequence, arm, cylinder, dancer};
 
 fn run(sequence: &SynthSequence, params: &SolverParams) -> Evaluation {
@@ -209,4 +212,36 @@ fn arm_is_segmented_by_its_motion_where_the_spatial_gaussians_fail() {
         "paper's model max soft {:.3}%",
         100.0 * paper.max_soft()
     );
+}
+
+#[test]
+fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
+    let seq = cylinder(&SynthOptions {
+        seed: 1,
+        ..SynthOptions::default()
+    });
+    // Twice the true count, all in use from the start; and `"clusters": "auto"`.
+    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": 1});
+    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
+    let auto: SolverParams = serde_json::from_value(auto).unwrap();
+    let twice = SolverParams {
+        clusters: 6,
+        window: 2,
+        seed: 1,
+        learn_parts: true,
+        ..SolverParams::default()
+    };
+    for params in [twice, auto] {
+        let out = solve(&seq.mesh, &seq.frames, &params, &mut Silent).expect("solves");
+        let active = out
+            .parts
+            .iter()
+            .filter(|p| p.status == PartStatus::Active)
+            .count();
+        assert_eq!(active, 3, "{params:?}");
+        let eval = evaluate(&seq, &out);
+        println!("{}", eval.table());
+        assert!(eval.ari >= 0.98, "ARI {}", eval.ari);
+        assert_every_frame(&eval, None, 0.005);
+    }
 }

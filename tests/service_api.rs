@@ -118,6 +118,32 @@ async fn whole_flow_on_the_cylinder() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn clusters_auto_learns_the_number_of_parts() {
+    let s = TestServer::start(|_| {}).await;
+    let data = cylinder_data(None);
+    let (c, b) = (&s.client, s.base.as_str());
+    let mesh_id = upload_mesh(c, b, &data).await;
+    let seq_id = upload_sequence(c, b, &data.frames).await;
+    let params = json!({"clusters": "auto", "window": 2, "seed": 1});
+    let job = submit(c, b, &mesh_id, &seq_id, params).await;
+    // The job says what "auto" became.
+    assert_eq!(job["params"]["clusters"], 24, "{job}");
+    assert_eq!(job["params"]["learn_parts"], true);
+    assert_eq!(job["params"]["initial_parts"], 6);
+    let id = job["id"].as_str().unwrap();
+    let job = wait_job(c, b, id, LONG, is_final).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let result = s.get_json(&format!("/v1/jobs/{id}/result")).await;
+    let parts = result["parts"].as_array().unwrap();
+    assert_eq!(parts.len(), 24, "every slot is listed");
+    let active = parts.iter().filter(|p| p["status"] == "active").count();
+    assert_eq!(active, 3, "the cylinder's three segments: {parts:?}");
+    let first = &result["frames"][0];
+    assert_eq!(first["parts"], 6, "parts in use when frame 0 was solved");
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streaming_a_sequence_frame_by_frame() {
     let s = TestServer::start(|_| {}).await;
     let data = cylinder_data(Some(6));
@@ -508,6 +534,20 @@ async fn every_error_class_is_problem_json() {
         (
             json!({"mesh_id": mesh_id, "sequence_id": seq_id, "params": {"bogus": 1}}),
             "params.bogus",
+        ),
+        (
+            json!({"mesh_id": mesh_id, "sequence_id": seq_id, "params": {"clusters": "many"}}),
+            "params.clusters",
+        ),
+        (
+            json!({"mesh_id": mesh_id, "sequence_id": seq_id,
+                   "params": {"clusters": "auto", "learn_parts": false}}),
+            "params.learn_parts",
+        ),
+        (
+            json!({"mesh_id": mesh_id, "sequence_id": seq_id,
+                   "params": {"clusters": 3, "initial_parts": 4}}),
+            "params.initial_parts",
         ),
         (json!({"mesh_id": mesh_id}), "body"),
     ];

@@ -16,7 +16,10 @@ use rigidity::io::mesh::read_mesh;
 use rigidity::io::result::{FrameDocument, ResultDocument};
 use rigidity::io::skinned::write_skinned_glb;
 use rigidity::io::{InputError, Limits};
-use rigidity::solver::{Control, FnObserver, Progress, SolverOutput, SolverParams, solve};
+use rigidity::solver::{
+    AUTO_CLUSTERS, Control, FnObserver, Progress, SolverOutput, SolverParams, expand_auto_clusters,
+    solve,
+};
 
 /// Options of `rigidity run`: the inputs, the output directory, and the solver's
 /// parameters (its defaults unless given; `--params` reads them from a JSON object with
@@ -69,7 +72,13 @@ impl RunArgs {
     /// The solver parameters: defaults, then `--params`, then the flags.
     fn solver_params(&self) -> anyhow::Result<SolverParams> {
         let mut p: SolverParams = match &self.params {
-            Some(path) => super::read_json(path)?,
+            Some(path) => {
+                let mut value: serde_json::Value = super::read_json(path)?;
+                expand_auto_clusters(&mut value, AUTO_CLUSTERS)
+                    .with_context(|| format!("in {}", path.display()))?;
+                serde_json::from_value(value)
+                    .with_context(|| format!("parsing {}", path.display()))?
+            }
             None => SolverParams::default(),
         };
         macro_rules! set {

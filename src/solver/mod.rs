@@ -112,7 +112,9 @@ use thiserror::Error;
 pub use output::{
     FrameResult, PartEvent, PartEventKind, PartModel, PartStatus, SolverOutput, StopReason,
 };
-pub use params::{CandidateSearch, MAX_FETCH, MAX_NEIGHBORS, SolverParams};
+pub use params::{
+    AUTO_CLUSTERS, CandidateSearch, MAX_FETCH, MAX_NEIGHBORS, SolverParams, expand_auto_clusters,
+};
 pub use sequence::MAX_RESEEDS;
 
 use crate::geometry::{Frame, Mesh, Real};

@@ -17,6 +17,7 @@
 
 use kiddo::SquaredEuclidean;
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
+use rayon::prelude::*;
 
 use super::estep::{Gamma, Spatial, argmax, rotations};
 use super::procrustes::Moments;
@@ -71,10 +72,35 @@ pub(crate) fn record_disagreement(
             let d = displacement2(&transforms[i], &transforms[j], &model.gauss[j]);
             let slot = &mut model.disagreement[i * k + j];
             *slot = slot.max(d);
-            model.disagreement_sum[i * k + j] += d;
         }
     }
-    model.frames_recorded += 1;
+}
+
+/// Recomputes, from the final frames' transforms, the disagreement of `parts` with every
+/// other part (both directions): after a split, whose refitted history tells the two
+/// sides apart where the inherited rows said they always agreed.
+pub(crate) fn rerecord_disagreement<'h>(
+    prob: &Problem,
+    model: &mut Model,
+    parts: &[usize],
+    history: impl Iterator<Item = &'h [RigidTransform]>,
+) {
+    let k = prob.k;
+    let pairs: Vec<(usize, usize)> = (0..k)
+        .flat_map(|i| (0..k).map(move |j| (i, j)))
+        .filter(|(i, j)| i != j && (parts.contains(i) || parts.contains(j)))
+        .filter(|(i, j)| !model.retired[*i] && !model.retired[*j])
+        .collect();
+    for &(i, j) in &pairs {
+        model.disagreement[i * k + j] = 0.0;
+    }
+    for transforms in history {
+        for &(i, j) in &pairs {
+            let d = displacement2(&transforms[i], &transforms[j], &model.gauss[j]);
+            let slot = &mut model.disagreement[i * k + j];
+            *slot = slot.max(d);
+        }
+    }
 }
 
 /// A part to split and how.
@@ -362,7 +388,9 @@ pub(crate) fn plan_merge(
 }
 
 /// Frames a sequence must have run before parts may merge for agreeing (`learn_parts`).
-const AGREE_MIN_FRAMES: usize = 10;
+/// 10 merged the cylinder's parts across the joint before its bend showed (frames 12–19
+/// then 1.4 % off); the final merge over the whole history catches what is left.
+const AGREE_MIN_FRAMES: usize = 20;
 /// Two parts agree when their motions stay within this many σ of each other...
 const AGREE_SIGMAS: Real = 3.0;
 /// ...or within this fraction of the diagonal, whichever is larger.
@@ -375,7 +403,7 @@ const AGREE_CONTRAST: Real = 10.0;
 /// the past frames, and the largest in the window, of the mean squared displacement of
 /// `from`'s region within `max(3σ, 2 % of the diagonal)`²; 1 % left the dancer with 21
 /// of 26 parts, 0.5 % and the running maximum instead of the mean with 24),
-/// once the sequence is at least 10 frames long and some pair of parts has moved ten
+/// once the sequence is at least 20 frames long and some pair of parts has moved ten
 /// times further apart than that (agreement is not evidence while nothing moves). The
 /// cheapest by observation mass × displacement. A part that agrees now and moves apart
 /// later is split off again by the split and birth moves.
@@ -409,11 +437,10 @@ pub(crate) fn plan_agreeing_merge(
         return None;
     }
     let mass = part_mass(gammas, k);
-    let recorded = model.frames_recorded.max(1) as Real;
     let mut best: Option<(Real, usize, usize)> = None;
     for from in (0..k).filter(|j| active(*j)) {
         for into in (0..k).filter(|j| *j != from && active(*j)) {
-            let past = model.disagreement_sum[into * k + from] / recorded;
+            let past = model.disagreement[into * k + from];
             let d = in_window(model, window, into, from, past);
             let cost = mass[from] * d;
             if d <= limit2 && best.is_none_or(|b| cost < b.0) {
@@ -443,12 +470,9 @@ pub(crate) fn merge(prob: &Problem, model: &mut Model, into: usize, from: usize)
         row[into] = row[into].max(row[from]);
     }
     for x in 0..k {
-        for d in [&mut model.disagreement, &mut model.disagreement_sum] {
-            let a = d[into * k + x].max(d[from * k + x]);
-            d[into * k + x] = a;
-            let b = d[x * k + into].max(d[x * k + from]);
-            d[x * k + into] = b;
-        }
+        let d = &mut model.disagreement;
+        d[into * k + x] = d[into * k + x].max(d[from * k + x]);
+        d[x * k + into] = d[x * k + into].max(d[x * k + from]);
     }
     model.retired[from] = true;
     model.log_pi[from] = Real::NEG_INFINITY;
@@ -844,6 +868,209 @@ pub(crate) fn plan_birth_outliers(
     Some(scene.plan(window, part, (keep, leave), t, gain))
 }
 
+/// Final merge (`learn_parts`): runs of this many consecutive frames are compared.
+pub(crate) const HISTORY_SPAN: usize = 10;
+/// ... and two parts are one when either's motion carries the other's vertices as close
+/// to the nearest observations, within this fraction of the diagonal (RMS excess), in
+/// every run...
+pub(crate) const HISTORY_DISTANCE: Real = 0.01;
+/// ... and as close to the observations matched to them, within this many times that.
+/// Nearest observations alone are blind to motion along the surface: the robot arm's
+/// column turning about its own axis (1.0 % near, 4.3 % matched) and the dancer's thigh
+/// (0.8 % near, 2.7 % matched) passed; the fragments that should merge stay under 2 %.
+const HISTORY_MATCHED: Real = 2.0;
+/// Within this fraction of that limit by the nearest observations, the matched ones do not
+/// count: two pieces of a part symmetric about an axis may turn about it differently, which
+/// the data cannot see (the cylinder's top in two pieces: 0.0 % near, 2.4 % matched).
+const HISTORY_CLEAR: Real = 0.5;
+/// A part with fewer vertices than this fraction of the mesh is too small to tell from
+/// its neighbour (a few vertices fit any motion nearby): it joins the part that explains
+/// its vertices best.
+pub(crate) const TINY_PART: Real = 0.005;
+
+/// One final frame, as the final merge reads it.
+pub(crate) struct HistoryFrame<'a> {
+    pub index: usize,
+    pub transforms: &'a [RigidTransform],
+    /// Each observation's most likely vertex.
+    pub matches: &'a [Option<u32>],
+    pub outlier_probability: &'a [Real],
+}
+
+/// Per frame, squared distances of each part's vertices under every part's motion:
+/// `sum[f][from · K + into]` over what `from` holds, `count[f][from]` its weight.
+struct ExcessTable {
+    sum: Vec<Vec<Real>>,
+    count: Vec<Vec<Real>>,
+}
+
+impl ExcessTable {
+    /// The largest, over every run of `span` consecutive frames, of the mean squared
+    /// distance that `from`'s vertices gain when `into`'s motion carries them instead of
+    /// their own.
+    fn worst_excess(&self, k: usize, from: usize, into: usize, span: usize) -> Real {
+        let span = span.clamp(1, self.sum.len().max(1));
+        let excess = |f: usize| self.sum[f][from * k + into] - self.sum[f][from * k + from];
+        let (mut worst, mut e, mut n): (Real, Real, Real) = (0.0, 0.0, 0.0);
+        for f in 0..self.sum.len() {
+            e += excess(f);
+            n += self.count[f][from];
+            if f >= span {
+                e -= excess(f - span);
+                n -= self.count[f - span][from];
+            }
+            if f + 1 >= span && n > 0.0 {
+                worst = worst.max(e / n);
+            }
+        }
+        worst.max(0.0)
+    }
+
+    fn merge(&mut self, k: usize, into: usize, from: usize) {
+        for (sum, count) in self.sum.iter_mut().zip(&mut self.count) {
+            for x in 0..k {
+                sum[into * k + x] += sum[from * k + x];
+                sum[from * k + x] = 0.0;
+            }
+            count[into] += count[from];
+            count[from] = 0.0;
+        }
+    }
+}
+
+/// How well each part's motion explains every part's vertices over the whole sequence,
+/// for the final merge of [`super::SolverParams::learn_parts`], two ways: each vertex's
+/// distance to the nearest observation of the frame (clipped), and each observation's
+/// distance to the vertex it was matched to, weighted by its inlier probability. The
+/// first is fair to both motions (the matches were made by the vertex's own part), the
+/// second sees motion along the surface.
+pub(crate) struct HistoryFit {
+    k: usize,
+    vertices: Vec<Real>,
+    nearest: ExcessTable,
+    matched: ExcessTable,
+}
+
+impl HistoryFit {
+    /// `labels`: each vertex's part.
+    pub(crate) fn new(
+        prob: &Problem,
+        model: &Model,
+        labels: &[usize],
+        frames: &[HistoryFrame],
+        clip: Real,
+    ) -> Self {
+        let k = prob.k;
+        let clip2 = clip * clip;
+        let active: Vec<usize> = (0..k).filter(|j| !model.retired[*j]).collect();
+        let tables: Vec<_> = frames
+            .par_iter()
+            .filter(|f| !prob.frames[f.index].points.is_empty())
+            .map(|f| {
+                let points = &prob.frames[f.index].points;
+                let rot: Vec<Mat3> = f.transforms.iter().map(|t| t.matrix()).collect();
+                let moved = |into: usize, x: &Vec3| rot[into] * x + f.transforms[into].translation;
+                let mut near = (vec![0.0; k * k], vec![0.0; k]);
+                let tree = point_tree(points.iter().copied());
+                for (x, &from) in prob.x.iter().zip(labels) {
+                    near.1[from] += 1.0;
+                    for &into in &active {
+                        let p = moved(into, x);
+                        let d2 = tree.nearest_one::<SquaredEuclidean>(&as_array(&p)).distance;
+                        near.0[from * k + into] += d2.min(clip2);
+                    }
+                }
+                let mut matched = (vec![0.0; k * k], vec![0.0; k]);
+                for ((obs, m), p_out) in points.iter().zip(f.matches).zip(f.outlier_probability) {
+                    let Some(v) = m else { continue };
+                    let (x, from, w) = (&prob.x[*v as usize], labels[*v as usize], 1.0 - p_out);
+                    matched.1[from] += w;
+                    for &into in &active {
+                        matched.0[from * k + into] += w * (obs - moved(into, x)).norm_squared();
+                    }
+                }
+                (near, matched)
+            })
+            .collect();
+        let mut vertices = vec![0.0; k];
+        labels.iter().for_each(|l| vertices[*l] += 1.0);
+        let (near, matched): (Vec<_>, Vec<_>) = tables.into_iter().unzip();
+        let table = |t: Vec<(Vec<Real>, Vec<Real>)>| {
+            let (sum, count) = t.into_iter().unzip();
+            ExcessTable { sum, count }
+        };
+        Self {
+            k,
+            vertices,
+            nearest: table(near),
+            matched: table(matched),
+        }
+    }
+
+    /// Vertices labelled `part`.
+    pub(crate) fn vertices(&self, part: usize) -> Real {
+        self.vertices[part]
+    }
+
+    /// [`ExcessTable::worst_excess`] by the nearest observations, and by the matched ones.
+    pub(crate) fn worst_excess(&self, from: usize, into: usize) -> (Real, Real) {
+        (
+            self.nearest.worst_excess(self.k, from, into, HISTORY_SPAN),
+            self.matched.worst_excess(self.k, from, into, HISTORY_SPAN),
+        )
+    }
+
+    /// Relabels `from`'s vertices as `into`'s.
+    pub(crate) fn merge(&mut self, into: usize, from: usize) {
+        self.nearest.merge(self.k, into, from);
+        self.matched.merge(self.k, into, from);
+        self.vertices[into] += self.vertices[from];
+        self.vertices[from] = 0.0;
+    }
+}
+
+/// The next final merge (`learn_parts`) as `(into, from)`: the smallest part when it is
+/// [`TINY_PART`], into the part whose motion carries its vertices nearest to the
+/// observations; otherwise the pair with the smallest excess by the nearest observations
+/// within [`HISTORY_CLEAR`] × `limit` (a distance), or within `limit` when its excess by
+/// the matched ones is within [`HISTORY_MATCHED`] × `limit`.
+pub(crate) fn plan_history_merge(
+    prob: &Problem,
+    model: &Model,
+    fit: &HistoryFit,
+    limit: Real,
+) -> Option<(usize, usize)> {
+    let k = prob.k;
+    let active: Vec<usize> = (0..k).filter(|j| !model.retired[*j]).collect();
+    let pairs = || {
+        active.iter().flat_map(|&from| {
+            active
+                .iter()
+                .filter(move |&&into| into != from)
+                .map(move |&into| (fit.worst_excess(from, into), into, from))
+        })
+    };
+    let smallest = active
+        .iter()
+        .copied()
+        .min_by(|a, b| fit.vertices(*a).total_cmp(&fit.vertices(*b)))?;
+    if fit.vertices(smallest) < (TINY_PART * prob.x.len() as Real).max(1.0) {
+        return pairs()
+            .filter(|(_, _, from)| *from == smallest)
+            .min_by(|a, b| a.0.0.total_cmp(&b.0.0))
+            .map(|(_, into, from)| (into, from));
+    }
+    let matched_limit = HISTORY_MATCHED * limit;
+    let clear_limit = HISTORY_CLEAR * limit;
+    pairs()
+        .filter(|((near, matched), _, _)| {
+            *near <= clear_limit * clear_limit
+                || (*near <= limit * limit && *matched <= matched_limit * matched_limit)
+        })
+        .min_by(|a, b| a.0.0.total_cmp(&b.0.0))
+        .map(|(_, into, from)| (into, from))
+}
+
 #[cfg(test)]
 mod tests {
     use nalgebra::UnitQuaternion;
@@ -1031,6 +1258,50 @@ mod tests {
     }
 
     #[test]
+    fn the_final_merge_joins_parts_that_explain_each_other_and_only_those() {
+        let (x, frames, bend) = bent_bar();
+        let params = params(3);
+        let prob = Problem::new(&x, &[], &frames, &params);
+        let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
+        // The bent half in two parts with the same motion; the straight half in a third.
+        let labels: Vec<usize> = x
+            .iter()
+            .map(|v| match v.x {
+                x if x <= 0.0 => 0,
+                x if x <= 0.5 => 1,
+                _ => 2,
+            })
+            .collect();
+        let transforms = [RigidTransform::identity(), bend, bend];
+        // Every observation matched to the vertex it was sampled from.
+        let matches: Vec<Option<u32>> = (0..x.len() as u32).map(Some).collect();
+        let outlier = vec![0.0; x.len()];
+        let frame = HistoryFrame {
+            index: 0,
+            transforms: &transforms,
+            matches: &matches,
+            outlier_probability: &outlier,
+        };
+        let limit = HISTORY_DISTANCE * prob.diag;
+        let mut fit = HistoryFit::new(&prob, &model, &labels, &[frame], 2.5 * limit);
+        assert_eq!(fit.worst_excess(1, 2), (0.0, 0.0));
+        let (near, matched) = fit.worst_excess(0, 1);
+        assert!(
+            near.sqrt() > limit && matched.sqrt() > limit,
+            "{near} {matched}"
+        );
+        let first = plan_history_merge(&prob, &model, &fit, limit);
+        assert!(matches!(first, Some((1, 2)) | Some((2, 1))), "{first:?}");
+        let (into, from) = first.unwrap();
+        let mut merged = model.clone();
+        merge(&prob, &mut merged, into, from);
+        fit.merge(into, from);
+        assert_eq!(fit.vertices(into), 60.0);
+        // The straight half does not follow the bend: nothing more merges.
+        assert_eq!(plan_history_merge(&prob, &merged, &fit, limit), None);
+    }
+
+    #[test]
     fn parts_that_always_agreed_merge_once_the_sequence_has_moved() {
         let (x, frames, _) = bent_bar();
         let params = params(3);
@@ -1041,12 +1312,9 @@ mod tests {
         let far = (0.3 * prob.diag).powi(2);
         let near = (0.001 * prob.diag).powi(2);
         // Parts 1 and 2 moved together over 20 frames; part 0 moved far from both.
-        model.frames_recorded = 20;
         model.disagreement = vec![far; k * k];
-        model.disagreement_sum = vec![20.0 * far; k * k];
         for (i, j) in [(1, 2), (2, 1)] {
             model.disagreement[i * k + j] = near;
-            model.disagreement_sum[i * k + j] = 20.0 * near;
         }
         let window = window_of(vec![RigidTransform::identity(); k]);
         let gamma = gamma_on_part(x.len(), 1);
@@ -1054,7 +1322,7 @@ mod tests {
         let free = [false; 3];
         let merged = plan_agreeing_merge(&prob, &model, &window, gammas, &free, 20);
         assert!(matches!(merged, Some((1, 2)) | Some((2, 1))), "{merged:?}");
-        // Not before the sequence is 10 frames long, nor while nothing has moved.
+        // Not before the sequence is 20 frames long, nor while nothing has moved.
         assert_eq!(
             plan_agreeing_merge(&prob, &model, &window, gammas, &free, 5),
             None

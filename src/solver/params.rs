@@ -139,17 +139,28 @@ pub struct SolverParams {
     /// `1/|V|`, so that a densely meshed small region pulls more matches than its area
     /// warrants. Falls back to `1/|V|` for a mesh without triangles.
     pub area_prior: bool,
-    /// Learn the number of parts (issue 6, part 5): `clusters` becomes an upper bound, and
-    /// after each frame two parts whose motions agreed within the noise over the whole
-    /// sequence so far (and the window) are merged, once something in the sequence has
-    /// moved; the freed slot is there for the split and birth moves when parts that moved
-    /// together start to move apart. [`super::FrameResult::parts`] reports the number of
-    /// parts in use per frame. Default `false`: K parts throughout. Experimental: from
-    /// twice the true count it finds the true count only sometimes (the cylinder from 6
-    /// parts ends with 5 or 3 parts at seeds 1 and 2, the dancer from 26 with 12 or 16:
-    /// small fringe parts split off and stay), and mostly tracks worse than the true
-    /// count (dancer seed 1 is the exception: 1.06 % against 1.65 %).
+    /// Learn the number of parts (issue 6, part 5): `clusters` becomes an upper bound.
+    /// After each frame, once the sequence is 20 frames long, the two parts whose motions
+    /// stayed within max(3σ, 2 % of the diagonal) of each other in every frame so far
+    /// merge (the freed slot is there for the split and birth moves when parts that moved
+    /// together part), and a split re-measures both sides' disagreement over the past
+    /// frames from their refitted history. After the last frame, parts under 0.5 % of the
+    /// vertices, and pairs either of whose motions carries the other's vertices within 1 %
+    /// of the diagonal of the nearest observations and within 2 % of their matched ones
+    /// over every 10 frames, merge too. The result's parts marked active are the ones
+    /// learnt; [`super::FrameResult::parts`] is the number in use when each frame was
+    /// solved. Default `false`: K parts throughout. Measured (seeds 1–3): the cylinder
+    /// from 6 parts, or from 24 with 6 at the start, ends with its 3 (ARI 1.0, worst frame
+    /// ≤ 0.12 %; 0.44 % with 0.5 % noise); the robot arm from 10, or 24 with 6, with its 5
+    /// (ARI 0.998, seed 1); the dancer from 26 with 16, 17, 18 of its 13 (ARI 0.80, 0.80,
+    /// 0.81, above the fixed K = 13's 0.67, 0.82, 0.69; worst frame 2.3, 2.7, 6.8 %), from
+    /// 24 with 6 at the start with 14, 19, 18 (ARI 0.84, 0.83, 0.81; 2.8, 4.8, 3.1 %).
     pub learn_parts: bool,
+    /// Parts in use at the start (0: all `clusters`); the other slots are free for the
+    /// split and birth moves. `"clusters": "auto"` starts from [`AUTO_INITIAL_PARTS`]:
+    /// the cylinder tracks with up to 6 parts and fails with 8 or more from the start
+    /// (learning or not: 12 % of the diagonal at 8, 34 % at 12).
+    pub initial_parts: usize,
 }
 
 /// Mean-field sweeps of the smoothness term per E-step.
@@ -185,8 +196,47 @@ impl Default for SolverParams {
             motion_prior: 0.0,
             area_prior: false,
             learn_parts: false,
+            initial_parts: 0,
         }
     }
+}
+
+/// The upper bound on the number of parts of `"clusters": "auto"` (capped by a server's
+/// `max_clusters`).
+pub const AUTO_CLUSTERS: usize = 24;
+/// The parts in use at the start with `"clusters": "auto"` (unless `initial_parts` says).
+pub const AUTO_INITIAL_PARTS: usize = 6;
+
+/// Rewrites `"clusters": "auto"` in a JSON object of parameters as `"learn_parts": true`
+/// with `"clusters": bound` (normally [`AUTO_CLUSTERS`]) and, unless given,
+/// `"initial_parts"`: [`AUTO_INITIAL_PARTS`] (at most `bound`). Returns whether it did;
+/// anything else is left as it is, for deserialisation to judge.
+///
+/// # Errors
+///
+/// `"clusters": "auto"` together with `"learn_parts": false`.
+pub fn expand_auto_clusters(
+    params: &mut serde_json::Value,
+    bound: usize,
+) -> Result<bool, SolverError> {
+    let Some(object) = params.as_object_mut() else {
+        return Ok(false);
+    };
+    if object.get("clusters").and_then(|c| c.as_str()) != Some("auto") {
+        return Ok(false);
+    }
+    if object.get("learn_parts") == Some(&serde_json::Value::Bool(false)) {
+        return Err(SolverError::InvalidParameter {
+            field: "learn_parts",
+            message: "must not be false with `clusters: \"auto\"` (auto learns the parts)".into(),
+        });
+    }
+    object.insert("clusters".into(), bound.into());
+    object.insert("learn_parts".into(), true.into());
+    object
+        .entry("initial_parts")
+        .or_insert_with(|| AUTO_INITIAL_PARTS.min(bound).into());
+    Ok(true)
 }
 
 /// The largest `neighbors` accepted.
@@ -214,6 +264,15 @@ impl SolverParams {
         }
         if self.clusters > u16::MAX as usize {
             return bad("clusters", format!("must be at most {}", u16::MAX));
+        }
+        if self.initial_parts > self.clusters {
+            return bad(
+                "initial_parts",
+                format!(
+                    "must be at most `clusters` ({}), got {}",
+                    self.clusters, self.initial_parts
+                ),
+            );
         }
         if self.window < 1 {
             return bad("window", "must be at least 1".into());
@@ -449,6 +508,36 @@ mod tests {
         ];
         for (p, field) in cases {
             assert_eq!(field_of(&p, 100), Some(field), "{p:?}");
+        }
+    }
+
+    #[test]
+    fn auto_clusters_learns_the_parts_from_the_bound() {
+        let mut v = serde_json::json!({"clusters": "auto", "seed": 3});
+        assert!(expand_auto_clusters(&mut v, 24).unwrap());
+        let p: SolverParams = serde_json::from_value(v).unwrap();
+        assert_eq!((p.clusters, p.learn_parts, p.seed), (24, true, 3));
+        assert_eq!(p.initial_parts, AUTO_INITIAL_PARTS);
+        let mut v = serde_json::json!({"clusters": "auto", "initial_parts": 2});
+        expand_auto_clusters(&mut v, 4).unwrap();
+        assert_eq!(
+            v,
+            serde_json::json!({"clusters": 4, "learn_parts": true, "initial_parts": 2})
+        );
+        // A count, another word, or no object are left to deserialisation.
+        for mut v in [
+            serde_json::json!({"clusters": 7}),
+            serde_json::json!({"clusters": "many"}),
+            serde_json::json!([1, 2]),
+        ] {
+            let before = v.clone();
+            assert!(!expand_auto_clusters(&mut v, 24).unwrap());
+            assert_eq!(v, before);
+        }
+        let mut v = serde_json::json!({"clusters": "auto", "learn_parts": false});
+        match expand_auto_clusters(&mut v, 24) {
+            Err(SolverError::InvalidParameter { field, .. }) => assert_eq!(field, "learn_parts"),
+            other => panic!("{other:?}"),
         }
     }
 }

@@ -13,8 +13,9 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::moves::{
-    BirthScene, SplitPlan, merge, plan_agreeing_merge, plan_birth_missing, plan_birth_outliers,
-    plan_merge, plan_split, record_disagreement, refit_history, split,
+    BirthScene, HISTORY_DISTANCE, HistoryFit, HistoryFrame, SplitPlan, merge, plan_agreeing_merge,
+    plan_birth_missing, plan_birth_outliers, plan_history_merge, plan_merge, plan_split,
+    record_disagreement, refit_history, rerecord_disagreement, split,
 };
 use super::mstep::{DEAD_MASS, m_step};
 use super::output::{
@@ -34,10 +35,20 @@ const LLOYD_ITERATIONS: usize = 10;
 /// π from the cluster sizes, σ = σ0.
 pub(crate) fn initial_model(prob: &Problem, rng: &mut ChaCha8Rng) -> Model {
     let k = prob.k;
-    let labels = kmeans_pp(prob.x, k, LLOYD_ITERATIONS, rng);
-    let mut gauss = Vec::with_capacity(k);
+    // Slots past `initial_parts` start retired: free for the split and birth moves.
+    let start = match prob.params.initial_parts {
+        0 => k,
+        n => n.min(k),
+    };
+    let labels = kmeans_pp(prob.x, start, LLOYD_ITERATIONS, rng);
+    let mut gauss: Vec<SpatialGaussian> = Vec::with_capacity(k);
     let mut log_pi = Vec::with_capacity(k);
     for j in 0..k {
+        if j >= start {
+            gauss.push(gauss[0].clone());
+            log_pi.push(Real::NEG_INFINITY);
+            continue;
+        }
         let w: Vec<Real> = labels
             .iter()
             .map(|l| if *l == j { 1.0 } else { 0.0 })
@@ -51,12 +62,10 @@ pub(crate) fn initial_model(prob: &Problem, rng: &mut ChaCha8Rng) -> Model {
         log_pi,
         gauss,
         sigma2: vec![prob.sigma2_reset(); k],
-        retired: vec![false; k],
+        retired: (0..k).map(|j| j >= start).collect(),
         reseeds: vec![0; k],
         evidence: vec![0.0; prob.x.len() * k],
         disagreement: vec![0.0; k * k],
-        disagreement_sum: vec![0.0; k * k],
-        frames_recorded: 0,
     }
 }
 
@@ -229,6 +238,10 @@ pub(crate) fn run(
     }
     while let Some(leaving) = window.pop_front() {
         finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving).0);
+    }
+    if params.learn_parts {
+        let last = processed.last().copied().unwrap_or(0);
+        history_merges(prob, &mut model, &finalized, &mut events, last);
     }
 
     let spatial = Spatial::compute(prob, &model);
@@ -410,6 +423,17 @@ fn part_moves(
             .flatten()
             .map(|f| (f.index, &mut f.transforms)),
     );
+    if prob.params.learn_parts {
+        rerecord_disagreement(
+            prob,
+            model,
+            &[child, plan.part],
+            finalized[..oldest.ordinal]
+                .iter()
+                .flatten()
+                .map(|f| f.transforms.as_slice()),
+        );
+    }
     events.push(PartEvent {
         frame,
         part: child,
@@ -571,6 +595,52 @@ fn accumulate_evidence(prob: &Problem, model: &mut Model, frame: &WindowFrame, g
         }
     }
 }
+
+/// The final merge of [`super::SolverParams::learn_parts`], once every frame is final:
+/// parts too small to tell from a neighbour, and pairs either of whose motions carries the
+/// other's vertices as close to the observations in every run of frames
+/// ([`plan_history_merge`]), become one, until no pair agrees. Each merge is an event of
+/// the last frame; β, and so every frame's deformed mesh, follow.
+fn history_merges(
+    prob: &Problem,
+    model: &mut Model,
+    finalized: &[Option<Finalized>],
+    events: &mut Vec<PartEvent>,
+    last_frame: usize,
+) {
+    let frames: Vec<HistoryFrame> = finalized
+        .iter()
+        .flatten()
+        .map(|f| HistoryFrame {
+            index: f.index,
+            transforms: &f.transforms,
+            matches: &f.vertex_of_observation,
+            outlier_probability: &f.outlier_probability,
+        })
+        .collect();
+    let sigma = (0..prob.k)
+        .filter(|j| !model.retired[*j])
+        .map(|j| model.sigma2[j])
+        .fold(0.0, Real::max)
+        .sqrt();
+    let limit = (HISTORY_DISTANCE * prob.diag).max(AGREE_SIGMAS_FINAL * sigma);
+    let spatial = Spatial::compute(prob, model);
+    let labels: Vec<usize> = spatial.beta.chunks(prob.k).map(argmax).collect();
+    // Beyond a few limits a vertex is simply elsewhere.
+    let mut fit = HistoryFit::new(prob, model, &labels, &frames, 2.5 * limit);
+    while let Some((into, from)) = plan_history_merge(prob, model, &fit, limit) {
+        merge(prob, model, into, from);
+        fit.merge(into, from);
+        events.push(PartEvent {
+            frame: last_frame,
+            part: from,
+            kind: PartEventKind::Merged { into },
+        });
+    }
+}
+
+/// The final merge's limit in σ, when the noise is above [`HISTORY_DISTANCE`].
+const AGREE_SIGMAS_FINAL: Real = 3.0;
 
 /// Re-seeds (or retires) every part whose mass `N_k` collapsed in the last M-step.
 #[allow(clippy::too_many_arguments)]

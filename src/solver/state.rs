@@ -182,11 +182,6 @@ pub(crate) struct Model {
     /// motions over part j's region in the frames final so far (see
     /// [`super::moves::record_disagreement`]).
     pub disagreement: Vec<Real>,
-    /// The same displacements summed over the frames final so far (their mean is what
-    /// [`super::moves::plan_agreeing_merge`] reads)...
-    pub disagreement_sum: Vec<Real>,
-    /// ...and the number of those frames.
-    pub frames_recorded: usize,
 }
 
 impl Model {
@@ -197,16 +192,13 @@ impl Model {
         for row in self.evidence.chunks_mut(k) {
             row[j] = row[owner];
         }
+        let d = &mut self.disagreement;
         for x in 0..k {
-            for d in [&mut self.disagreement, &mut self.disagreement_sum] {
-                d[j * k + x] = d[owner * k + x];
-                d[x * k + j] = d[x * k + owner];
-            }
+            d[j * k + x] = d[owner * k + x];
+            d[x * k + j] = d[x * k + owner];
         }
-        for d in [&mut self.disagreement, &mut self.disagreement_sum] {
-            d[j * k + owner] = 0.0;
-            d[owner * k + j] = 0.0;
-        }
+        d[j * k + owner] = 0.0;
+        d[owner * k + j] = 0.0;
     }
 }
 

@@ -22,7 +22,7 @@ use crate::service::auth::Owner;
 use crate::service::config::JobLimits;
 use crate::service::db::{decode_f32, decode_points, decode_vertex_ids, now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, Problem};
-use crate::solver::{SolverError, SolverParams};
+use crate::solver::{AUTO_CLUSTERS, SolverError, SolverParams, expand_auto_clusters};
 
 /// Where a job is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -77,9 +77,11 @@ impl JobStatus {
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ParamsDoc {
-    /// Parts K (default 10).
-    #[schema(minimum = 1)]
-    clusters: Option<usize>,
+    /// Parts K (default 10), or `"auto"`: `learn_parts` with an upper bound of 24 parts
+    /// (or the server's `max_clusters`, or the vertex count, if lower) and 6 in use at the
+    /// start (`initial_parts`); the job's `params` show what it became, the result marks
+    /// the parts learnt as active.
+    clusters: Option<ClustersDoc>,
     /// Sliding window W in processed frames (default 2).
     #[schema(minimum = 1)]
     window: Option<usize>,
@@ -154,10 +156,35 @@ pub struct ParamsDoc {
     /// Vertex prior by surface area (a third of each vertex's triangles) instead of 1/|V|
     /// (default false: the paper's model).
     area_prior: Option<bool>,
-    /// Experimental: learn the number of parts, `clusters` being an upper bound; parts
-    /// whose motions agree within the noise merge (default false). Measured to find the
-    /// true count only sometimes (cylinder from 6: 5 or 3 parts; dancer from 26: 12 or 16).
+    /// Learn the number of parts, `clusters` being an upper bound (default false): parts
+    /// whose motions agree within the noise merge, during the sequence and over its whole
+    /// history at the end; the result's active parts are the ones learnt. Measured: the
+    /// cylinder (3 parts) and the robot arm (5) find their count; the dancer (13) ends
+    /// with 14 to 19.
     learn_parts: Option<bool>,
+    /// Parts in use at the start (default 0: all `clusters`; 6 with `"clusters": "auto"`);
+    /// the other slots are free for the split and birth moves. At most `clusters`.
+    #[schema(minimum = 0)]
+    initial_parts: Option<usize>,
+}
+
+/// `clusters`: a count, or `"auto"`.
+#[allow(dead_code)]
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(untagged)]
+enum ClustersDoc {
+    /// K parts (at least 1).
+    Count(usize),
+    /// Learn the number of parts.
+    Auto(AutoDoc),
+}
+
+/// The word `auto`.
+#[allow(dead_code)]
+#[derive(Debug, Deserialize, ToSchema)]
+enum AutoDoc {
+    #[serde(rename = "auto")]
+    Auto,
 }
 
 /// A job submission.
@@ -334,18 +361,32 @@ fn idempotency_key(headers: &HeaderMap) -> ApiResult<Option<String>> {
 /// `Retry-After` of a 429 for a full queue, in seconds.
 const QUEUE_FULL_RETRY_SECONDS: u32 = 10;
 
-/// Requires the body and its `params` to be JSON objects: serde would otherwise take an
-/// array positionally (`["mesh", "sequence"]`, `"params": [3]`).
-fn check_job_shape(body: &[u8]) -> ApiResult<()> {
-    let value: serde_json::Value = serde_json::from_slice(body)
+/// Requires the body and its `params` to be JSON objects (serde would otherwise take an
+/// array positionally: `["mesh", "sequence"]`, `"params": [3]`), and rewrites
+/// `"clusters": "auto"` as `learn_parts` from `auto_bound` parts. Returns the body to
+/// deserialise and whether it asked for `"auto"`.
+fn check_job_shape(body: &[u8], auto_bound: usize) -> ApiResult<(Vec<u8>, bool)> {
+    let mut value: serde_json::Value = serde_json::from_slice(body)
         .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
-    let Some(object) = value.as_object() else {
+    let Some(object) = value.as_object_mut() else {
         return Err(ApiError::invalid("body", "must be a JSON object"));
     };
-    match object.get("params") {
-        None | Some(serde_json::Value::Null | serde_json::Value::Object(_)) => Ok(()),
-        Some(_) => Err(ApiError::invalid("params", "must be a JSON object")),
+    let auto = match object.get_mut("params") {
+        None | Some(serde_json::Value::Null) => false,
+        Some(params @ serde_json::Value::Object(_)) => expand_auto_clusters(params, auto_bound)
+            .map_err(|e| match e {
+                SolverError::InvalidParameter { field, message } => {
+                    ApiError::invalid(format!("params.{field}"), message)
+                }
+                other => ApiError::invalid("params", other.to_string()),
+            })?,
+        Some(_) => return Err(ApiError::invalid("params", "must be a JSON object")),
+    };
+    if !auto {
+        return Ok((body.to_vec(), false));
     }
+    let body = serde_json::to_vec(&value).expect("a JSON value serialises");
+    Ok((body, true))
 }
 
 /// Refuses parameters over the configured caps (before the solver's own validation).
@@ -410,9 +451,12 @@ pub async fn create_job(
     let (head, body) = read_body(&state, BodyRoute::Job, request).await?;
     let headers = head.headers;
     super::check_json_syntax(&body)?;
-    check_job_shape(&body)?;
+    let (body, auto_clusters) = check_job_shape(
+        &body,
+        state.config.job_limits.max_clusters.min(AUTO_CLUSTERS),
+    )?;
     let request: JobRequest = json_body(&headers, &body)?;
-    let solver_params = request.params.clone().unwrap_or_default();
+    let mut solver_params = request.params.clone().unwrap_or_default();
     let key = idempotency_key(&headers)?;
     check_param_caps(&solver_params, &state.config.job_limits)?;
     let mesh = find_mesh(&state, owner.as_str(), &request.mesh_id)
@@ -433,6 +477,11 @@ pub async fn create_job(
             "sequence_id",
             format!("sequence `{}` has no frames yet", sequence.id),
         ));
+    }
+    if auto_clusters {
+        // An upper bound above the vertex count means every vertex.
+        solver_params.clusters = solver_params.clusters.min(mesh.vertex_count.max(1));
+        solver_params.initial_parts = solver_params.initial_parts.min(solver_params.clusters);
     }
     if let Err(SolverError::InvalidParameter { field, message }) =
         solver_params.validate(mesh.vertex_count)
