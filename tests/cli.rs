@@ -86,6 +86,46 @@ fn synth_run_eval_reproduces_the_cylinder() {
 }
 
 #[test]
+fn run_learns_the_parts_with_clusters_auto_in_a_params_file() {
+    let dir = scratch("auto");
+    let result = dir.join("result");
+    std::fs::create_dir_all(&dir).unwrap();
+    let params = dir.join("params.json");
+    std::fs::write(&params, r#"{"clusters": "auto", "window": 2, "seed": 1}"#).unwrap();
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cylinder");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "run".to_owned(),
+            "--mesh".into(),
+            s(&example.join("mesh.glb")),
+            "--sequence".into(),
+            s(&example.join("sequence.json")),
+            "--params".into(),
+            s(&params),
+            "--out".into(),
+            s(&result),
+        ];
+        args.extend(extra.iter().map(|a| a.to_string()));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        ok(&args);
+        let doc: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(result.join("result.json")).unwrap()).unwrap();
+        let active = doc["parts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| p["status"] == "active")
+            .count();
+        (doc["clusters"].as_u64().unwrap(), active)
+    };
+    assert_eq!(run(&[]), (24, 3));
+    // `--clusters` under the start of `auto` bounds it too.
+    assert_eq!(run(&["--clusters", "4"]), (4, 3));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn synth_gltf_poses_a_shared_model() {
     let dir = scratch("fox");
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/gltf-skinned/Fox.glb");

@@ -71,10 +71,11 @@ pub struct RunArgs {
 impl RunArgs {
     /// The solver parameters: defaults, then `--params`, then the flags.
     fn solver_params(&self) -> anyhow::Result<SolverParams> {
+        let mut auto = false;
         let mut p: SolverParams = match &self.params {
             Some(path) => {
                 let mut value: serde_json::Value = super::read_json(path)?;
-                expand_auto_clusters(&mut value, AUTO_CLUSTERS)
+                auto = expand_auto_clusters(&mut value, AUTO_CLUSTERS)
                     .with_context(|| format!("in {}", path.display()))?;
                 serde_json::from_value(value)
                     .with_context(|| format!("parsing {}", path.display()))?
@@ -96,6 +97,10 @@ impl RunArgs {
         );
         if self.per_part_sigma {
             p.shared_variance = false;
+        }
+        if auto {
+            // `auto` with `--clusters N`: N is the bound, and the start fits under it.
+            p.initial_parts = p.initial_parts.min(p.clusters);
         }
         Ok(p)
     }
