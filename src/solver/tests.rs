@@ -193,16 +193,28 @@ fn dense_em_never_decreases_the_log_likelihood() {
 fn same_seed_same_output_on_one_and_two_threads() {
     let (mesh, frames, _) = hinged_bar(5, 0.08, 6);
     let params = small_params();
-    let run = |threads| {
+    let run = |params: &SolverParams, threads| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap()
-            .install(|| solve(&mesh, &frames, &params, &mut Silent).unwrap())
+            .install(|| solve(&mesh, &frames, params, &mut Silent).unwrap())
     };
-    let one = run(1);
-    let two = run(2);
+    let one = run(&params, 1);
+    let two = run(&params, 2);
     assert_eq!(one, two, "outputs differ between 1 and 2 threads");
+    // Learning the parts too (its final merge reads every frame in parallel).
+    let learn = SolverParams {
+        clusters: 4,
+        initial_parts: 3,
+        learn_parts: true,
+        ..params.clone()
+    };
+    assert_eq!(
+        run(&learn, 1),
+        run(&learn, 2),
+        "learn_parts differs by threads"
+    );
     let other_seed = solve(
         &mesh,
         &frames,
