@@ -61,18 +61,21 @@ pub(crate) fn record_disagreement(
     transforms: &[RigidTransform],
 ) {
     let k = prob.k;
-    for j in 0..k {
-        if model.retired[j] {
-            continue;
-        }
-        for i in 0..k {
-            if i == j || model.retired[i] {
-                continue;
-            }
-            let d = displacement2(&transforms[i], &transforms[j], &model.gauss[j]);
-            let slot = &mut model.disagreement[i * k + j];
-            *slot = slot.max(d);
-        }
+    let active = |j: usize| !model.retired[j];
+    let pairs: Vec<(usize, usize)> = (0..k)
+        .flat_map(|i| (0..k).map(move |j| (i, j)))
+        .filter(|&(i, j)| i != j && active(i) && active(j))
+        .collect();
+    fold_disagreement(model, &pairs, transforms);
+}
+
+/// Folds one frame's transforms into `D[i·K + j]` for each pair `(i, j)`.
+fn fold_disagreement(model: &mut Model, pairs: &[(usize, usize)], transforms: &[RigidTransform]) {
+    let k = model.log_pi.len();
+    for &(i, j) in pairs {
+        let d = displacement2(&transforms[i], &transforms[j], &model.gauss[j]);
+        let slot = &mut model.disagreement[i * k + j];
+        *slot = slot.max(d);
     }
 }
 
@@ -95,11 +98,7 @@ pub(crate) fn rerecord_disagreement<'h>(
         model.disagreement[i * k + j] = 0.0;
     }
     for transforms in history {
-        for &(i, j) in &pairs {
-            let d = displacement2(&transforms[i], &transforms[j], &model.gauss[j]);
-            let slot = &mut model.disagreement[i * k + j];
-            *slot = slot.max(d);
-        }
+        fold_disagreement(model, &pairs, transforms);
     }
 }
 
@@ -420,10 +419,7 @@ pub(crate) fn plan_agreeing_merge(
     }
     let k = prob.k;
     let active = |j: usize| !model.retired[j] && !blocked[j];
-    let sigma2 = (0..k)
-        .filter(|j| !model.retired[*j])
-        .map(|j| model.sigma2[j])
-        .fold(0.0, Real::max);
+    let sigma2 = model.largest_sigma2();
     let limit2 = (AGREE_SIGMAS * AGREE_SIGMAS * sigma2).max((AGREE_DISTANCE * prob.diag).powi(2));
     let mut widest: Real = 0.0;
     for i in 0..k {
@@ -873,7 +869,7 @@ pub(crate) const HISTORY_SPAN: usize = 10;
 /// ... and two parts are one when either's motion carries the other's vertices as close
 /// to the nearest observations, within this fraction of the diagonal (RMS excess), in
 /// every run...
-pub(crate) const HISTORY_DISTANCE: Real = 0.01;
+const HISTORY_DISTANCE: Real = 0.01;
 /// ... and as close to the observations matched to them, within this many times that.
 /// Nearest observations alone are blind to motion along the surface: the robot arm's
 /// column turning about its own axis (1.0 % near, 4.3 % matched) and the dancer's thigh
@@ -936,6 +932,12 @@ impl ExcessTable {
             count[from] = 0.0;
         }
     }
+}
+
+/// The final merge's distance limit: [`HISTORY_DISTANCE`] of the diagonal, or
+/// [`AGREE_SIGMAS`] σ when the noise is larger.
+pub(crate) fn history_limit(prob: &Problem, model: &Model) -> Real {
+    (HISTORY_DISTANCE * prob.diag).max(AGREE_SIGMAS * model.largest_sigma2().sqrt())
 }
 
 /// How well each part's motion explains every part's vertices over the whole sequence,
@@ -1042,27 +1044,27 @@ pub(crate) fn plan_history_merge(
 ) -> Option<(usize, usize)> {
     let k = prob.k;
     let active: Vec<usize> = (0..k).filter(|j| !model.retired[*j]).collect();
-    let pairs = || {
-        active.iter().flat_map(|&from| {
-            active
-                .iter()
-                .filter(move |&&into| into != from)
-                .map(move |&into| (fit.worst_excess(from, into), into, from))
-        })
+    // Every other part for `from`, with the two excesses of merging `from` into it.
+    let intos = |from: usize| {
+        active
+            .iter()
+            .filter(move |&&into| into != from)
+            .map(move |&into| (fit.worst_excess(from, into), into, from))
     };
     let smallest = active
         .iter()
         .copied()
         .min_by(|a, b| fit.vertices(*a).total_cmp(&fit.vertices(*b)))?;
     if fit.vertices(smallest) < (TINY_PART * prob.x.len() as Real).max(1.0) {
-        return pairs()
-            .filter(|(_, _, from)| *from == smallest)
+        return intos(smallest)
             .min_by(|a, b| a.0.0.total_cmp(&b.0.0))
             .map(|(_, into, from)| (into, from));
     }
     let matched_limit = HISTORY_MATCHED * limit;
     let clear_limit = HISTORY_CLEAR * limit;
-    pairs()
+    active
+        .iter()
+        .flat_map(|&from| intos(from))
         .filter(|((near, matched), _, _)| {
             *near <= clear_limit * clear_limit
                 || (*near <= limit * limit && *matched <= matched_limit * matched_limit)
@@ -1090,15 +1092,21 @@ mod tests {
                 (0..3).map(move |j| Vec3::new(-1.0 + i as Real / 19.5, 0.1 * j as Real, 0.0))
             })
             .collect();
+        let (frame, bend) = bent(&x, 30.0);
+        (x, vec![frame], bend)
+    }
+
+    /// The bar `x` observed at its vertices with its x > 0 half turned by `degrees` about y.
+    fn bent(x: &[Vec3], degrees: Real) -> (Frame, RigidTransform) {
         let bend = RigidTransform {
-            rotation: UnitQuaternion::from_euler_angles(0.0, 30f64.to_radians(), 0.0),
+            rotation: UnitQuaternion::from_euler_angles(0.0, degrees.to_radians(), 0.0),
             translation: Vec3::zeros(),
         };
         let points = x
             .iter()
             .map(|v| if v.x > 0.0 { bend.apply(v) } else { *v })
             .collect();
-        (x, vec![Frame { time: 0.0, points }], bend)
+        (Frame { time: 0.0, points }, bend)
     }
 
     fn params(clusters: usize) -> SolverParams {
@@ -1226,15 +1234,8 @@ mod tests {
         // The frame before the window: the bar's x > 0 half turned by 29°; the split found
         // 30° in the next frame. The compromise (one motion) left both halves in place.
         let (x, _, bend) = bent_bar();
-        let bend29 = RigidTransform {
-            rotation: UnitQuaternion::from_euler_angles(0.0, 29f64.to_radians(), 0.0),
-            translation: Vec3::zeros(),
-        };
-        let points = x
-            .iter()
-            .map(|v| if v.x > 0.0 { bend29.apply(v) } else { *v })
-            .collect();
-        let frames = vec![Frame { time: 0.0, points }];
+        let (frame, bend29) = bent(&x, 29.0);
+        let frames = vec![frame];
         let params = params(2);
         let prob = Problem::new(&x, &[], &frames, &params);
         let moved: Vec<usize> = (0..x.len()).filter(|v| x[*v].x > 0.0).collect();

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::moves::{
-    BirthScene, HISTORY_DISTANCE, HistoryFit, HistoryFrame, SplitPlan, merge, plan_agreeing_merge,
+    BirthScene, HistoryFit, HistoryFrame, SplitPlan, history_limit, merge, plan_agreeing_merge,
     plan_birth_missing, plan_birth_outliers, plan_history_merge, plan_merge, plan_split,
     record_disagreement, refit_history, rerecord_disagreement, split,
 };
@@ -559,10 +559,7 @@ fn accumulate_evidence(prob: &Problem, model: &mut Model, frame: &WindowFrame, g
     }
     let k = prob.k;
     let rot = rotations(frame);
-    let sigma2 = (0..k)
-        .filter(|j| !model.retired[*j])
-        .map(|j| model.sigma2[j])
-        .fold(0.0, Real::max);
+    let sigma2 = model.largest_sigma2();
     let s2 = (prob.params.evidence_scale * prob.diag).powi(2).max(sigma2);
     let mut touched = vec![false; prob.x.len()];
     let mut on_vertex: Vec<(usize, Real)> = Vec::new();
@@ -618,12 +615,7 @@ fn history_merges(
             outlier_probability: &f.outlier_probability,
         })
         .collect();
-    let sigma = (0..prob.k)
-        .filter(|j| !model.retired[*j])
-        .map(|j| model.sigma2[j])
-        .fold(0.0, Real::max)
-        .sqrt();
-    let limit = (HISTORY_DISTANCE * prob.diag).max(AGREE_SIGMAS_FINAL * sigma);
+    let limit = history_limit(prob, model);
     let spatial = Spatial::compute(prob, model);
     let labels: Vec<usize> = spatial.beta.chunks(prob.k).map(argmax).collect();
     // Beyond a few limits a vertex is simply elsewhere.
@@ -638,9 +630,6 @@ fn history_merges(
         });
     }
 }
-
-/// The final merge's limit in σ, when the noise is above [`HISTORY_DISTANCE`].
-const AGREE_SIGMAS_FINAL: Real = 3.0;
 
 /// Re-seeds (or retires) every part whose mass `N_k` collapsed in the last M-step.
 #[allow(clippy::too_many_arguments)]

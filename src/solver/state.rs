@@ -185,6 +185,14 @@ pub(crate) struct Model {
 }
 
 impl Model {
+    /// The largest σ² of the active parts (0 when none is).
+    pub fn largest_sigma2(&self) -> Real {
+        (0..self.sigma2.len())
+            .filter(|j| !self.retired[*j])
+            .map(|j| self.sigma2[j])
+            .fold(0.0, Real::max)
+    }
+
     /// Part `j` becomes a copy of `owner` in what the model remembers of the past: `owner`'s
     /// motion evidence and motion disagreements (and none between the two).
     pub fn inherit(&mut self, j: usize, owner: usize) {

@@ -1,5 +1,6 @@
 //! `/v1/jobs`: submission, status, cancellation, progress events and results.
 
+use std::borrow::Cow;
 use std::collections::VecDeque;
 use std::convert::Infallible;
 use std::time::Duration;
@@ -365,7 +366,7 @@ const QUEUE_FULL_RETRY_SECONDS: u32 = 10;
 /// array positionally: `["mesh", "sequence"]`, `"params": [3]`), and rewrites
 /// `"clusters": "auto"` as `learn_parts` from `auto_bound` parts. Returns the body to
 /// deserialise and whether it asked for `"auto"`.
-fn check_job_shape(body: &[u8], auto_bound: usize) -> ApiResult<(Vec<u8>, bool)> {
+fn check_job_shape(body: &[u8], auto_bound: usize) -> ApiResult<(Cow<'_, [u8]>, bool)> {
     let mut value: serde_json::Value = serde_json::from_slice(body)
         .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
     let Some(object) = value.as_object_mut() else {
@@ -383,10 +384,10 @@ fn check_job_shape(body: &[u8], auto_bound: usize) -> ApiResult<(Vec<u8>, bool)>
         Some(_) => return Err(ApiError::invalid("params", "must be a JSON object")),
     };
     if !auto {
-        return Ok((body.to_vec(), false));
+        return Ok((Cow::Borrowed(body), false));
     }
     let body = serde_json::to_vec(&value).expect("a JSON value serialises");
-    Ok((body, true))
+    Ok((Cow::Owned(body), true))
 }
 
 /// Refuses parameters over the configured caps (before the solver's own validation).
