@@ -121,6 +121,13 @@ struct EvaluateArgs {
     /// Learn the number of parts: --clusters is an upper bound.
     #[arg(long)]
     learn_parts: bool,
+    /// After the last frame, refit every part's motion over the whole history and split
+    /// parts that two motions explain.
+    #[arg(long)]
+    history_refit: bool,
+    /// Register each part's start on a new frame's points when it is off them.
+    #[arg(long)]
+    registered_start: bool,
     /// Parts in use at the start (0: all of --clusters); the others are free slots.
     #[arg(long, default_value_t = 0)]
     initial_parts: usize,
@@ -179,6 +186,8 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         motion_prior: a.motion_prior.unwrap_or(d.motion_prior),
         area_prior: a.area_prior,
         learn_parts: a.learn_parts,
+        history_refit: a.history_refit,
+        registered_start: a.registered_start,
         initial_parts: a.initial_parts,
         ..d
     };

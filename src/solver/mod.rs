@@ -98,6 +98,7 @@
 //! or N threads.
 
 mod estep;
+mod history;
 mod moves;
 mod mstep;
 mod output;

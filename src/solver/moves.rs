@@ -40,7 +40,7 @@ const SPLIT_GAIN: Real = 0.5;
 const MIN_PAIR_GAMMA: Real = 1e-3;
 
 /// The upper median (the element at `len / 2` in sorted order) of a non-empty list.
-fn median_of(mut values: Vec<Real>) -> Real {
+pub(crate) fn median_of(mut values: Vec<Real>) -> Real {
     let mid = values.len() / 2;
     *values.select_nth_unstable_by(mid, Real::total_cmp).1
 }
@@ -511,11 +511,14 @@ pub(crate) fn split(
         |side: &[(usize, Real)]| -> Vec<usize> { side.iter().map(|(v, _)| *v).collect() };
     let (kept_v, left_v) = (vertices(&plan.keep), vertices(&plan.leave));
     for (f, frame) in window.iter_mut().enumerate() {
-        let points = &prob.frames[frame.index].points;
+        let points = Targets::new(&prob.frames[frame.index].points);
         let one = frame.transforms[parent];
         let (kept, left) = (plan.kept_transforms[f], plan.transforms[f]);
-        frame.transforms[parent] = best_fit(prob, &kept_v, points, &[kept, one]).unwrap_or(kept);
-        frame.transforms[child] = best_fit(prob, &left_v, points, &[left, one]).unwrap_or(left);
+        let fit = |vertices: &[usize], start: RigidTransform| {
+            best_fit(prob, vertices, &points, &[start, one], REFIT_ITERATIONS).unwrap_or(start)
+        };
+        frame.transforms[parent] = fit(&kept_v, kept);
+        frame.transforms[child] = fit(&left_v, left);
     }
     true
 }
@@ -539,17 +542,20 @@ const BIRTH_FIT: Real = 2.0;
 /// nearest target, matches beyond twice the median distance are dropped, and the rigid
 /// transform of the rest is solved, `iterations` times. Returns the transform and the
 /// median match distance under it; `None` when there is nothing to fit.
-fn trimmed_icp(
+pub(crate) fn trimmed_icp(
     prob: &Problem,
     vertices: &[usize],
-    targets: &[Vec3],
+    targets: &Targets,
     start: RigidTransform,
     iterations: usize,
 ) -> Option<(RigidTransform, Real)> {
+    let Targets {
+        points: targets,
+        tree,
+    } = targets;
     if vertices.is_empty() || targets.is_empty() {
         return None;
     }
-    let tree = point_tree(targets.iter().copied());
     let mut t = start;
     let mut median = Real::INFINITY;
     for i in 0..=iterations {
@@ -586,16 +592,17 @@ const REFIT_ITERATIONS: usize = 10;
 /// to `points` in the median. A later start must be clearly nearer (by a fifth) to win:
 /// on a regular surface a fit slid by one sample spacing matches as well as the right
 /// one, and the starts come in order of preference.
-fn best_fit(
+pub(crate) fn best_fit(
     prob: &Problem,
     vertices: &[usize],
-    points: &[Vec3],
+    points: &Targets,
     starts: &[RigidTransform],
+    iterations: usize,
 ) -> Option<RigidTransform> {
     let tolerance = 1e-9 * prob.diag;
     let mut best: Option<(RigidTransform, Real)> = None;
     for s in starts {
-        if let Some((t, d)) = trimmed_icp(prob, vertices, points, *s, REFIT_ITERATIONS) {
+        if let Some((t, d)) = trimmed_icp(prob, vertices, points, *s, iterations) {
             if best.is_none_or(|(_, b)| d + tolerance < 0.8 * b) {
                 best = Some((t, d));
             }
@@ -623,14 +630,20 @@ pub(crate) fn refit_history<'h>(
     let (owner, mut next_compromise) = compromise;
     let mut next = sides.map(|s| s.2);
     for (index, transforms) in history {
-        let points = &prob.frames[index].points;
+        let points = Targets::new(&prob.frames[index].points);
         let compromise_t = transforms[owner];
         for ((part, vertices, _), next_t) in sides.iter().zip(next.iter_mut()) {
             let offset = compromise_t
                 .compose(&next_compromise.inverse())
                 .compose(next_t);
-            let t =
-                best_fit(prob, vertices, points, &[offset, compromise_t]).unwrap_or(compromise_t);
+            let t = best_fit(
+                prob,
+                vertices,
+                &points,
+                &[offset, compromise_t],
+                REFIT_ITERATIONS,
+            )
+            .unwrap_or(compromise_t);
             transforms[*part] = t;
             *next_t = t;
         }
@@ -639,9 +652,43 @@ pub(crate) fn refit_history<'h>(
 }
 
 /// A k-d tree over points.
-type PointTree = ImmutableKdTree<Real, u32, 3, 32>;
+pub(crate) type PointTree = ImmutableKdTree<Real, u32, 3, 32>;
 
-fn as_array(p: &Vec3) -> [Real; 3] {
+/// Points to register onto, with their k-d tree.
+pub(crate) struct Targets<'a> {
+    pub points: &'a [Vec3],
+    pub tree: PointTree,
+}
+
+impl<'a> Targets<'a> {
+    pub fn new(points: &'a [Vec3]) -> Self {
+        Self {
+            points,
+            tree: point_tree(points.iter().copied()),
+        }
+    }
+
+    /// The median distance between a point and its nearest other one (0 for fewer than
+    /// two points): how far a vertex on the sampled surface may be from every point.
+    pub fn spacing(&self) -> Real {
+        let two = std::num::NonZero::new(2).expect("2 is not 0");
+        let gaps: Vec<Real> = self
+            .points
+            .iter()
+            .filter_map(|p| {
+                let nn = self.tree.nearest_n::<SquaredEuclidean>(&as_array(p), two);
+                nn.get(1).map(|n| n.distance.sqrt())
+            })
+            .collect();
+        if gaps.is_empty() {
+            0.0
+        } else {
+            median_of(gaps)
+        }
+    }
+}
+
+pub(crate) fn as_array(p: &Vec3) -> [Real; 3] {
     [p.x, p.y, p.z]
 }
 
@@ -774,7 +821,7 @@ pub(crate) fn plan_birth_missing(
     let (t, median) = trimmed_icp(
         prob,
         &missing,
-        &scene.outliers,
+        &Targets::new(&scene.outliers),
         scene.frame.transforms[part],
         BIRTH_ITERATIONS,
     )?;

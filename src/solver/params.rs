@@ -161,6 +161,34 @@ pub struct SolverParams {
     /// the cylinder tracks with up to 6 parts and fails with 8 or more from the start
     /// (learning or not: 12 % of the diagonal at 8, 34 % at 12).
     pub initial_parts: usize,
+    /// Refine over the whole history once every frame is final (issue 6): each part's
+    /// motion is re-estimated in every frame from its own vertices (trimmed ICP onto the
+    /// frame's points, frame after frame from the first, from the part's motion with the
+    /// offset of the frame before kept or from the motion itself), kept per frame where it
+    /// carries the part's vertices nearer to the observations — by point-to-plane distance
+    /// to the nearest observation plus its excess over the frame's sample spacing, so that
+    /// the sampling does not count; then a part whose vertices two such motions explain,
+    /// each carrying the other side's vertices more than max(1 % of the diagonal, 3σ) off
+    /// over some 10 frames, is split, into a free slot or one freed by merging two parts
+    /// the final merge of `learn_parts` would join. The online moves only see the window.
+    /// Default `false`; on with `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer
+    /// at K=13, worst frame 1.51 / 0.69 / 2.31 % against 1.65 / 0.87 / 2.24 %, ARI 0.70 /
+    /// 0.83 / 0.69 against 0.67 / 0.82 / 0.69 (the head gets its own part); the robot arm
+    /// at K=5, 0.46 / 0.62 / 0.57 % against 0.56 %; on the Fox, more parts, each tracked
+    /// over the whole clip (Fox Run with `auto`, seed 1: mean 2.3 % against 2.7 %).
+    pub history_refit: bool,
+    /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
+    /// frame entering the window leaves its vertices further than twice the frame's sample
+    /// spacing from the nearest observations (in the median), starts from a trimmed-ICP
+    /// registration of its vertices onto the frame's points, from the start or from its
+    /// constant-velocity step, when that lands it clearly nearer to them. For fast motion,
+    /// which the EM cannot follow from the previous frame's transforms: RobotExpressive
+    /// *Running* moves its hands and feet up to 17 % of the diagonal per frame (with
+    /// `auto`, seeds 1–3: worst frame 3.4 / 3.3 / 3.3 % against 17.4 / 13.1 / 17.3 %).
+    /// Without the σ0 gate it tracked CesiumMan's walk worse (seed 3: 11 % against 5.6 %)
+    /// Default `false` (the paper starts every frame from the previous
+    /// one's); on with `"clusters": "auto"`.
+    pub registered_start: bool,
 }
 
 /// Mean-field sweeps of the smoothness term per E-step.
@@ -197,6 +225,8 @@ impl Default for SolverParams {
             area_prior: false,
             learn_parts: false,
             initial_parts: 0,
+            history_refit: false,
+            registered_start: false,
         }
     }
 }
@@ -207,9 +237,14 @@ pub const AUTO_CLUSTERS: usize = 24;
 /// The parts in use at the start with `"clusters": "auto"` (unless `initial_parts` says).
 pub const AUTO_INITIAL_PARTS: usize = 6;
 
+/// Switched on by `"clusters": "auto"` unless given: what tracks real models (Fox,
+/// RobotExpressive, CesiumMan) better when the parts are learnt.
+pub const AUTO_ON: [&str; 2] = ["registered_start", "history_refit"];
+
 /// Rewrites `"clusters": "auto"` in a JSON object of parameters as `"learn_parts": true`
 /// with `"clusters": bound` (normally [`AUTO_CLUSTERS`]) and, unless given,
-/// `"initial_parts"`: [`AUTO_INITIAL_PARTS`] (at most `bound`). Returns whether it did;
+/// `"initial_parts"`: [`AUTO_INITIAL_PARTS`] (at most `bound`) and every [`AUTO_ON`]
+/// field `true`. Returns whether it did;
 /// anything else is left as it is, for deserialisation to judge.
 ///
 /// # Errors
@@ -236,6 +271,9 @@ pub fn expand_auto_clusters(
     object
         .entry("initial_parts")
         .or_insert_with(|| AUTO_INITIAL_PARTS.min(bound).into());
+    for field in AUTO_ON {
+        object.entry(field).or_insert(true.into());
+    }
     Ok(true)
 }
 
@@ -518,11 +556,15 @@ mod tests {
         let p: SolverParams = serde_json::from_value(v).unwrap();
         assert_eq!((p.clusters, p.learn_parts, p.seed), (24, true, 3));
         assert_eq!(p.initial_parts, AUTO_INITIAL_PARTS);
-        let mut v = serde_json::json!({"clusters": "auto", "initial_parts": 2});
+        assert!(p.registered_start && p.history_refit);
+        // What is given stays.
+        let mut v =
+            serde_json::json!({"clusters": "auto", "initial_parts": 2, "history_refit": false});
         expand_auto_clusters(&mut v, 4).unwrap();
         assert_eq!(
             v,
-            serde_json::json!({"clusters": 4, "learn_parts": true, "initial_parts": 2})
+            serde_json::json!({"clusters": 4, "learn_parts": true, "initial_parts": 2,
+                               "registered_start": true, "history_refit": false})
         );
         // A count, another word, or no object are left to deserialisation.
         for mut v in [

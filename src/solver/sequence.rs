@@ -12,10 +12,11 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
+use super::history::{HistoryScene, apply_history_split, plan_history_split, refit_parts};
 use super::moves::{
-    BirthScene, HistoryFit, HistoryFrame, SplitPlan, history_limit, merge, plan_agreeing_merge,
-    plan_birth_missing, plan_birth_outliers, plan_history_merge, plan_merge, plan_split,
-    record_disagreement, refit_history, rerecord_disagreement, split,
+    BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
+    plan_agreeing_merge, plan_birth_missing, plan_birth_outliers, plan_history_merge, plan_merge,
+    plan_split, record_disagreement, refit_history, rerecord_disagreement, split, trimmed_icp,
 };
 use super::mstep::{DEAD_MASS, m_step};
 use super::output::{
@@ -109,23 +110,7 @@ pub(crate) fn run(
     let mut events = Vec::new();
 
     for (ordinal, &index) in processed.iter().enumerate() {
-        let transforms = match window.back() {
-            None => vec![RigidTransform::identity(); k],
-            Some(last) if params.motion_prediction => {
-                let before = if window.len() >= 2 {
-                    Some(&window[window.len() - 2].transforms)
-                } else if ordinal >= 2 {
-                    finalized[ordinal - 2].as_ref().map(|f| &f.transforms)
-                } else {
-                    None
-                };
-                match before {
-                    Some(before) => predict(prob, &model, &last.transforms, before),
-                    None => last.transforms.clone(),
-                }
-            }
-            Some(last) => last.transforms.clone(),
-        };
+        let transforms = frame_start(prob, &model, &window, &finalized, ordinal, index);
         if window.len() == params.window {
             let leaving = window.pop_front().expect("window is full");
             caches.pop_front();
@@ -239,9 +224,12 @@ pub(crate) fn run(
     while let Some(leaving) = window.pop_front() {
         finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving).0);
     }
+    let last = processed.last().copied().unwrap_or(0);
     if params.learn_parts {
-        let last = processed.last().copied().unwrap_or(0);
         history_merges(prob, &mut model, &finalized, &mut events, last);
+    }
+    if params.history_refit {
+        history_refit(prob, &mut model, &mut finalized, &mut events, last);
     }
 
     let spatial = Spatial::compute(prob, &model);
@@ -310,6 +298,9 @@ fn copy_history(finalized: &mut [Option<Finalized>], copies: &[(usize, usize)]) 
 
 /// Frames after a split during which neither side is split again.
 const SPLIT_COOLDOWN: usize = 5;
+/// Distances over the whole history are clipped at this multiple of the final merge's
+/// limit: beyond a few limits a vertex is simply elsewhere.
+const HISTORY_CLIP: Real = 2.5;
 
 /// After a frame's EM: splits the part one rigid motion explains worst, into a retired
 /// slot or one freed by merging two parts that always moved together (`moves.rs`).
@@ -443,6 +434,117 @@ fn part_moves(
         },
     });
     true
+}
+
+/// The transforms a frame entering the window starts from: the identity for the first
+/// frame, else the newest window frame's, or their constant-velocity prediction
+/// ([`predict`], with `motion_prediction`), each part then registered on the frame's
+/// points ([`registered_start`], with `registered_start`).
+fn frame_start(
+    prob: &Problem,
+    model: &Model,
+    window: &VecDeque<WindowFrame>,
+    finalized: &[Option<Finalized>],
+    ordinal: usize,
+    index: usize,
+) -> Vec<RigidTransform> {
+    let params = prob.params;
+    let Some(last) = window.back() else {
+        return vec![RigidTransform::identity(); prob.k];
+    };
+    let before = if window.len() >= 2 {
+        Some(&window[window.len() - 2].transforms)
+    } else if ordinal >= 2 {
+        finalized[ordinal - 2].as_ref().map(|f| &f.transforms)
+    } else {
+        None
+    };
+    let start = match before {
+        Some(before) if params.motion_prediction => predict(prob, model, &last.transforms, before),
+        _ => last.transforms.clone(),
+    };
+    if !params.registered_start {
+        return start;
+    }
+    let velocity: Vec<RigidTransform> = match before {
+        Some(before) => last
+            .transforms
+            .iter()
+            .zip(before)
+            .map(|(l, b)| l.compose(&b.inverse()).compose(l))
+            .collect(),
+        None => last.transforms.clone(),
+    };
+    registered_start(prob, model, &start, (&last.transforms, &velocity), index)
+}
+
+/// Trimmed-ICP iterations of each registered start.
+const START_ICP: usize = 20;
+/// A part is registered only when its start leaves its vertices further, in the median,
+/// from the frame's nearest observations than this multiple of the frame's spacing (the
+/// median distance between an observation and its nearest other one): at the sampling
+/// level a refit only slides the part over the samples (the dancer, moving at most 2 %
+/// of the diagonal per frame, tracked worse registering every part: 4.3 % against
+/// 1.7 %).
+const START_GATE: Real = 2.0;
+/// Vertices a part's registration uses at most (evenly strided).
+const START_VERTICES: usize = 400;
+/// Parts with fewer vertices keep their start: a few vertices fit anywhere.
+const MIN_START_VERTICES: usize = 8;
+
+/// With [`super::SolverParams::registered_start`]: each active part that moved more than
+/// σ0 in the last step (RMS over its region: its constant-velocity step `velocity` from
+/// `last`, the newest window frame's transforms) and whose `start` is off the frame's
+/// points ([`START_GATE`]) is registered on them by trimmed ICP of its vertices (β's
+/// argmax) from `start` and from `velocity`,
+/// and starts from whichever of the two, or `start` itself, leaves its vertices nearest
+/// to the points in the median (by a fifth, the earlier preferred).
+fn registered_start(
+    prob: &Problem,
+    model: &Model,
+    start: &[RigidTransform],
+    (last, velocity): (&[RigidTransform], &[RigidTransform]),
+    index: usize,
+) -> Vec<RigidTransform> {
+    let points = &prob.frames[index].points;
+    if points.is_empty() {
+        return start.to_vec();
+    }
+    let targets = Targets::new(points);
+    let spacing = targets.spacing();
+    let spatial = Spatial::compute(prob, model);
+    let labels: Vec<usize> = spatial.beta.chunks(prob.k).map(argmax).collect();
+    let tolerance = 1e-9 * prob.diag;
+    (0..prob.k)
+        .into_par_iter()
+        .map(|j| {
+            let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == j).collect();
+            if model.retired[j] || vertices.len() < MIN_START_VERTICES {
+                return start[j];
+            }
+            // A part moving less than σ0 per frame is within the EM's reach.
+            if displacement2(&velocity[j], &last[j], &model.gauss[j]) <= prob.sigma2_reset() {
+                return start[j];
+            }
+            let stride = vertices.len().div_ceil(START_VERTICES);
+            let sample: Vec<usize> = vertices.iter().step_by(stride).copied().collect();
+            let Some((_, at_start)) = trimmed_icp(prob, &sample, &targets, start[j], 0) else {
+                return start[j];
+            };
+            if at_start <= START_GATE * spacing {
+                return start[j];
+            }
+            let mut best = (start[j], at_start);
+            for from in [start[j], velocity[j]] {
+                if let Some((t, d)) = trimmed_icp(prob, &sample, &targets, from, START_ICP) {
+                    if d + tolerance < 0.8 * best.1 {
+                        best = (t, d);
+                    }
+                }
+            }
+            best.0
+        })
+        .collect()
 }
 
 /// Constant-velocity start of a frame entering the window:
@@ -605,7 +707,23 @@ fn history_merges(
     events: &mut Vec<PartEvent>,
     last_frame: usize,
 ) {
-    let frames: Vec<HistoryFrame> = finalized
+    let frames = history_frames(finalized);
+    let limit = history_limit(prob, model);
+    let labels = labels_of(prob, model);
+    let mut fit = HistoryFit::new(prob, model, &labels, &frames, HISTORY_CLIP * limit);
+    while let Some((into, from)) = plan_history_merge(prob, model, &fit, limit) {
+        merge(prob, model, into, from);
+        fit.merge(into, from);
+        events.push(PartEvent {
+            frame: last_frame,
+            part: from,
+            kind: PartEventKind::Merged { into },
+        });
+    }
+}
+
+fn history_frames(finalized: &[Option<Finalized>]) -> Vec<HistoryFrame<'_>> {
+    finalized
         .iter()
         .flatten()
         .map(|f| HistoryFrame {
@@ -614,19 +732,89 @@ fn history_merges(
             matches: &f.vertex_of_observation,
             outlier_probability: &f.outlier_probability,
         })
-        .collect();
+        .collect()
+}
+
+/// Each vertex's most likely part under the model.
+fn labels_of(prob: &Problem, model: &Model) -> Vec<usize> {
+    Spatial::compute(prob, model)
+        .beta
+        .chunks(prob.k)
+        .map(argmax)
+        .collect()
+}
+
+/// Every final frame's transforms, to be changed in place.
+fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransform>> {
+    finalized
+        .iter_mut()
+        .flatten()
+        .map(|f| &mut f.transforms)
+        .collect()
+}
+
+/// The refinement over the whole history ([`super::SolverParams::history_refit`]), once
+/// every frame is final: every part's motion re-estimated from its own vertices
+/// ([`refit_parts`]), then the best split over the history ([`plan_history_split`]) into
+/// a free slot, or into one the final merge's rule frees (`plan_history_merge`), until
+/// none is left or K splits were made. Each split and merge is an event of the last frame.
+fn history_refit(
+    prob: &Problem,
+    model: &mut Model,
+    finalized: &mut [Option<Finalized>],
+    events: &mut Vec<PartEvent>,
+    last_frame: usize,
+) {
+    let indices: Vec<usize> = finalized.iter().flatten().map(|f| f.index).collect();
     let limit = history_limit(prob, model);
-    let spatial = Spatial::compute(prob, model);
-    let labels: Vec<usize> = spatial.beta.chunks(prob.k).map(argmax).collect();
-    // Beyond a few limits a vertex is simply elsewhere.
-    let mut fit = HistoryFit::new(prob, model, &labels, &frames, 2.5 * limit);
-    while let Some((into, from)) = plan_history_merge(prob, model, &fit, limit) {
-        merge(prob, model, into, from);
-        fit.merge(into, from);
+    let clip = HISTORY_CLIP * limit;
+    let scene = HistoryScene::new(prob, &indices, clip);
+    refit_parts(
+        prob,
+        model,
+        &labels_of(prob, model),
+        &scene,
+        &mut final_motion(finalized),
+    );
+    for _ in 0..prob.k {
+        let labels = labels_of(prob, model);
+        let motion: Vec<Vec<RigidTransform>> = finalized
+            .iter()
+            .flatten()
+            .map(|f| f.transforms.clone())
+            .collect();
+        let Some(plan) = plan_history_split(prob, model, &labels, &scene, &motion, limit) else {
+            break;
+        };
+        let child = match (0..prob.k).find(|j| model.retired[*j]) {
+            Some(j) => j,
+            None => {
+                let fit = HistoryFit::new(prob, model, &labels, &history_frames(finalized), clip);
+                let Some((into, from)) = plan_history_merge(prob, model, &fit, limit) else {
+                    break;
+                };
+                merge(prob, model, into, from);
+                events.push(PartEvent {
+                    frame: last_frame,
+                    part: from,
+                    kind: PartEventKind::Merged { into },
+                });
+                if into == plan.part || from == plan.part {
+                    continue;
+                }
+                from
+            }
+        };
+        if !apply_history_split(prob, model, &plan, child, &mut final_motion(finalized)) {
+            break;
+        }
         events.push(PartEvent {
             frame: last_frame,
-            part: from,
-            kind: PartEventKind::Merged { into },
+            part: child,
+            kind: PartEventKind::Split {
+                from: plan.part,
+                vertices: plan.leave.len(),
+            },
         });
     }
 }

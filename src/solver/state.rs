@@ -30,6 +30,25 @@ pub(crate) struct Problem<'a> {
     /// neighbours are `neighbours[offsets[v]..offsets[v + 1]]`.
     pub offsets: Vec<u32>,
     pub neighbours: Vec<u32>,
+    /// Unit vertex normals, area-weighted over the incident triangles (zero for a vertex
+    /// on none); empty unless `history_refit` is on.
+    pub normals: Vec<Vec3>,
+}
+
+/// Area-weighted unit vertex normals (zero where a vertex has no area).
+fn vertex_normals(x: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut normals = vec![Vec3::zeros(); x.len()];
+    for t in triangles {
+        let [a, b, c] = t.map(|i| x[i as usize]);
+        let n = (b - a).cross(&(c - a));
+        for i in t {
+            normals[*i as usize] += n;
+        }
+    }
+    normals
+        .into_iter()
+        .map(|n| n.try_normalize(Real::EPSILON).unwrap_or_else(Vec3::zeros))
+        .collect()
 }
 
 /// `log` of each vertex's prior of being the source of an observation: uniform, or its
@@ -90,6 +109,11 @@ impl<'a> Problem<'a> {
             log_vertex_prior: vertex_prior(x, triangles, params.area_prior),
             offsets: Vec::new(),
             neighbours: Vec::new(),
+            normals: if params.history_refit {
+                vertex_normals(x, triangles)
+            } else {
+                Vec::new()
+            },
         }
         .with_surface_graph(triangles)
     }

@@ -346,3 +346,94 @@ fn a_part_with_nothing_to_explain_never_produces_nan() {
         }
     }
 }
+
+#[test]
+fn a_fast_moving_bar_is_tracked_from_registered_starts() {
+    // One rigid bar moving 0.6 per frame across itself (it is 0.4 thick): 29 % of its
+    // bounding-box diagonal, six times σ0, after a first step of 0.2 that the EM follows.
+    const STEP: Real = 0.6;
+    let at = |t: usize| {
+        if t == 0 {
+            0.0
+        } else {
+            0.2 + STEP * (t - 1) as Real
+        }
+    };
+    // Random points in the bar, not a grid, where a registration slid by one grid step
+    // would fit as well.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mesh = Mesh {
+        vertices: (0..320)
+            .map(|_| {
+                let u: [Real; 3] = [rng.random(), rng.random(), rng.random()];
+                Vec3::new(2.0 * u[0] - 1.0, 0.4 * u[1] - 0.2, 0.4 * u[2] - 0.2)
+            })
+            .collect(),
+        triangles: vec![],
+    };
+    let frames: Vec<Frame> = (0..8)
+        .map(|t| Frame {
+            time: t as Real / 30.0,
+            points: mesh
+                .vertices
+                .iter()
+                .map(|v| v + Vec3::new(0.0, 0.0, at(t)))
+                .collect(),
+        })
+        .collect();
+    let error = |registered_start: bool| {
+        let params = SolverParams {
+            clusters: 1,
+            registered_start,
+            ..small_params()
+        };
+        let out = solve(&mesh, &frames, &params, &mut Silent).unwrap();
+        let last = out.frames.last().unwrap();
+        let shift = Vec3::new(0.0, 0.0, at(7));
+        (0..mesh.vertices.len())
+            .map(|v| (last.deformed[v] - (mesh.vertices[v] + shift)).norm())
+            .fold(0.0, Real::max)
+    };
+    let registered = error(true);
+    assert!(registered < 1e-3, "registered starts: off by {registered}");
+    // From the previous frame's transforms the EM does not keep up.
+    let copied = error(false);
+    assert!(copied > 0.1, "copied starts: off by {copied}");
+}
+
+#[test]
+fn the_history_refit_splits_a_part_that_moved_in_two() {
+    // One part in use and a free slot; no online moves: only the refinement over the
+    // whole history can find the hinge.
+    let (mesh, frames, labels) = hinged_bar(30, 0.03, 4);
+    let run = |history_refit: bool| {
+        let params = SolverParams {
+            initial_parts: 1,
+            split_ratio: 0.0,
+            history_refit,
+            ..small_params()
+        };
+        solve(&mesh, &frames, &params, &mut Silent).unwrap()
+    };
+    let out = run(true);
+    let active = out
+        .parts
+        .iter()
+        .filter(|p| p.status == PartStatus::Active)
+        .count();
+    assert_eq!(active, 2);
+    let ari = crate::metrics::adjusted_rand_index(&out.labels(), &labels);
+    assert!(ari > 0.9, "ARI {ari}");
+    assert!(
+        out.events
+            .iter()
+            .any(|e| matches!(e.kind, PartEventKind::Split { .. }))
+    );
+    let plain = run(false);
+    let active = plain
+        .parts
+        .iter()
+        .filter(|p| p.status == PartStatus::Active)
+        .count();
+    assert_eq!(active, 1);
+}

@@ -78,7 +78,8 @@ impl JobStatus {
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ParamsDoc {
-    /// Parts K (default 10), or `"auto"`: `learn_parts` with an upper bound of 24 parts
+    /// Parts K (default 10), or `"auto"`: `learn_parts` (with `registered_start` and
+    /// `history_refit`) with an upper bound of 24 parts
     /// (or the server's `max_clusters`, or the vertex count, if lower) and 6 in use at the
     /// start (`initial_parts`); the job's `params` show what it became, the result marks
     /// the parts learnt as active.
@@ -167,6 +168,13 @@ pub struct ParamsDoc {
     /// the other slots are free for the split and birth moves. At most `clusters`.
     #[schema(minimum = 0)]
     initial_parts: Option<usize>,
+    /// After the last frame, re-estimate every part's motion over the whole history from
+    /// its own vertices and split parts that two motions explain (default false; true with
+    /// `"clusters": "auto"`).
+    history_refit: Option<bool>,
+    /// Register each part's start on a new frame's points when it is off them, for fast
+    /// motion (default false; true with `"clusters": "auto"`).
+    registered_start: Option<bool>,
 }
 
 /// `clusters`: a count, or `"auto"`.
