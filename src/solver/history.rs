@@ -37,7 +37,8 @@ const FIT_VERTICES: usize = 400;
 /// mesh (a small side fits its own motion to the samples: the dancer's foot in two).
 const MIN_SIDE: usize = 20;
 
-/// Every final frame's points, as the history split reads them, and the distance clip.
+/// Every final frame's points, as the history refit reads them, their sample spacing and
+/// the distance clip.
 pub(crate) struct HistoryScene<'a> {
     frames: Vec<Targets<'a>>,
     /// Per frame, the median distance between an observation and its nearest other one:
@@ -68,7 +69,8 @@ impl<'a> HistoryScene<'a> {
     /// the frame's nearest observation, the squared distance along the moved normal plus
     /// the squared excess of the distance over the frame's spacing (clipped): a vertex on
     /// the observed surface costs next to nothing wherever the samples fall, one off it
-    /// pays the distance. A frame without points costs 0.
+    /// pays the distance. A frame without points costs 0. The normals are the problem's
+    /// (computed when `history_refit` is on).
     fn costs(
         &self,
         prob: &Problem,
@@ -132,15 +134,14 @@ impl<'a> HistoryScene<'a> {
 
 /// Re-estimates every active part's motion over the whole sequence from its vertices
 /// (`labels`), frame by frame as [`HistoryScene::fit`] does, and keeps, per frame, the
-/// refit where its vertices cost less than under the motion they had. Returns how many
-/// (frame, part) transforms changed.
+/// refit where its vertices cost less than under the motion they had.
 pub(crate) fn refit_parts(
     prob: &Problem,
     model: &Model,
     labels: &[usize],
     scene: &HistoryScene,
     motion: &mut [&mut Vec<RigidTransform>],
-) -> usize {
+) {
     let parts: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
     let refits: Vec<(usize, Vec<Option<RigidTransform>>)> = parts
         .iter()
@@ -163,16 +164,13 @@ pub(crate) fn refit_parts(
             Some((part, better))
         })
         .collect();
-    let mut changed = 0;
     for (part, better) in refits {
         for (frame, t) in motion.iter_mut().zip(better) {
             if let Some(t) = t {
                 frame[part] = t;
-                changed += 1;
             }
         }
     }
-    changed
 }
 
 /// A split over the whole history.
