@@ -18,8 +18,7 @@
 use kiddo::SquaredEuclidean;
 use rayon::prelude::*;
 
-use super::moves::{HISTORY_SPAN, TINY_PART, Targets, as_array, best_fit};
-use super::spatial::{SpatialGaussian, weighted_gaussian};
+use super::moves::{HISTORY_SPAN, TINY_PART, Targets, as_array, best_fit, divide};
 use super::state::{Model, Problem};
 use crate::geometry::{Real, RigidTransform};
 
@@ -144,7 +143,7 @@ pub(crate) fn refit_parts(
 ) {
     let parts: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
     let refits: Vec<(usize, Vec<Option<RigidTransform>>)> = parts
-        .iter()
+        .par_iter()
         .filter_map(|&part| {
             let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == part).collect();
             if vertices.len() < MIN_SIDE {
@@ -224,8 +223,9 @@ pub(crate) fn plan_history_split(
 ) -> Option<HistorySplit> {
     let min_side = MIN_SIDE.max((2.0 * TINY_PART * prob.x.len() as Real).ceil() as usize);
     let candidates: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
+    // Each part's search is independent (and chained over frames inside): in parallel.
     let plans: Vec<HistorySplit> = candidates
-        .iter()
+        .par_iter()
         .filter_map(|&part| {
             let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == part).collect();
             if vertices.len() < 2 * min_side {
@@ -356,9 +356,8 @@ fn split_part(
     })
 }
 
-/// Applies a history split into the free slot `child`: both sides get the Gaussian of
-/// their vertices and a share of π by vertex count, the child the parent's σ and motion
-/// evidence, and then each side's vertices evidence against the other side's motion (the
+/// Applies a history split into the free slot `child`: [`divide`] by vertex count, and then
+/// each side's vertices evidence against the other side's motion (the
 /// summed clipped distances, on the evidence's scale) so that β follows the split; every
 /// final frame gets both sides' motions. Returns `false`, changing nothing, when a side
 /// has no proper Gaussian.
@@ -371,23 +370,19 @@ pub(crate) fn apply_history_split(
 ) -> bool {
     let parent = plan.part;
     let k = prob.k;
-    let gaussian = |side: &[(usize, Real, Real)]| {
-        let points: Vec<_> = side.iter().map(|(v, _, _)| prob.x[*v]).collect();
-        let weights = vec![1.0; points.len()];
-        weighted_gaussian(&points, &weights, prob.ridge2()).map(|(m, c)| SpatialGaussian::new(m, c))
+    let unit = |side: &[(usize, Real, Real)]| -> Vec<(usize, Real)> {
+        side.iter().map(|(v, _, _)| (*v, 1.0)).collect()
     };
-    let (Some(keep), Some(leave)) = (gaussian(&plan.keep), gaussian(&plan.leave)) else {
+    if !divide(
+        prob,
+        model,
+        parent,
+        child,
+        &unit(&plan.keep),
+        &unit(&plan.leave),
+    ) {
         return false;
-    };
-    let (nk, nl) = (plan.keep.len() as Real, plan.leave.len() as Real);
-    let log_pi = model.log_pi[parent];
-    model.log_pi[parent] = log_pi + (nk / (nk + nl)).ln();
-    model.log_pi[child] = log_pi + (nl / (nk + nl)).ln();
-    model.gauss[parent] = keep;
-    model.gauss[child] = leave;
-    model.sigma2[child] = model.sigma2[parent];
-    model.retired[child] = false;
-    model.inherit(child, parent);
+    }
     let lambda = prob.params.motion_evidence.max(1.0);
     let s2 = (prob.params.evidence_scale * prob.diag)
         .powi(2)

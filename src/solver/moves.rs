@@ -474,10 +474,43 @@ pub(crate) fn merge(prob: &Problem, model: &mut Model, into: usize, from: usize)
     model.log_pi[from] = Real::NEG_INFINITY;
 }
 
-/// Applies a split into the free (retired) slot `child`: both sides get the Gaussian of
-/// their vertices and a share of π by mass; the child takes the parent's motion evidence
-/// and history, and its own fitted transforms in the window. Returns `false`, changing
-/// nothing, when a side has no proper Gaussian.
+/// Divides `parent`'s region between `parent`, which keeps the vertices of `keep`, and the
+/// free (retired) slot `child`, which takes those of `leave` (vertices with their weights):
+/// both get the Gaussian of their vertices and a share of π by weight; the child takes the
+/// parent's σ, motion evidence and disagreements. Returns `false`, changing nothing, when a
+/// side has no proper Gaussian.
+pub(crate) fn divide(
+    prob: &Problem,
+    model: &mut Model,
+    parent: usize,
+    child: usize,
+    keep: &[(usize, Real)],
+    leave: &[(usize, Real)],
+) -> bool {
+    let gaussian = |side: &[(usize, Real)]| {
+        let points: Vec<Vec3> = side.iter().map(|(v, _)| prob.x[*v]).collect();
+        let weights: Vec<Real> = side.iter().map(|(_, w)| *w).collect();
+        weighted_gaussian(&points, &weights, prob.ridge2()).map(|(m, c)| SpatialGaussian::new(m, c))
+    };
+    let (Some(kept), Some(left)) = (gaussian(keep), gaussian(leave)) else {
+        return false;
+    };
+    let mass = |side: &[(usize, Real)]| side.iter().map(|(_, w)| *w).sum::<Real>();
+    let (mk, ml) = (mass(keep), mass(leave));
+    let log_pi = model.log_pi[parent];
+    model.log_pi[parent] = log_pi + (mk / (mk + ml)).ln();
+    model.log_pi[child] = log_pi + (ml / (mk + ml)).ln();
+    model.gauss[parent] = kept;
+    model.gauss[child] = left;
+    model.sigma2[child] = model.sigma2[parent];
+    model.retired[child] = false;
+    model.inherit(child, parent);
+    true
+}
+
+/// Applies a split into the free (retired) slot `child` ([`divide`], by the vertices'
+/// γ mass over the window); the child gets its own fitted transforms in the window.
+/// Returns `false`, changing nothing, when a side has no proper Gaussian.
 pub(crate) fn split(
     prob: &Problem,
     model: &mut Model,
@@ -486,24 +519,9 @@ pub(crate) fn split(
     child: usize,
 ) -> bool {
     let parent = plan.part;
-    let gaussian = |side: &[(usize, Real)]| {
-        let points: Vec<Vec3> = side.iter().map(|(v, _)| prob.x[*v]).collect();
-        let weights: Vec<Real> = side.iter().map(|(_, w)| *w).collect();
-        weighted_gaussian(&points, &weights, prob.ridge2()).map(|(m, c)| SpatialGaussian::new(m, c))
-    };
-    let (Some(keep), Some(leave)) = (gaussian(&plan.keep), gaussian(&plan.leave)) else {
+    if !divide(prob, model, parent, child, &plan.keep, &plan.leave) {
         return false;
-    };
-    let mass = |side: &[(usize, Real)]| side.iter().map(|(_, w)| *w).sum::<Real>();
-    let (mk, ml) = (mass(&plan.keep), mass(&plan.leave));
-    let log_pi = model.log_pi[parent];
-    model.log_pi[parent] = log_pi + (mk / (mk + ml)).ln();
-    model.log_pi[child] = log_pi + (ml / (mk + ml)).ln();
-    model.gauss[parent] = keep;
-    model.gauss[child] = leave;
-    model.sigma2[child] = model.sigma2[parent];
-    model.retired[child] = false;
-    model.inherit(child, parent);
+    }
     // The two-motion fit pairs observations with vertices as the one motion did, which
     // can be far off for the side it misplaced: each side's motion is also registered on
     // the frame's points from the one motion, and the nearer fit is kept.

@@ -459,23 +459,31 @@ fn frame_start(
     } else {
         None
     };
-    let start = match before {
-        Some(before) if params.motion_prediction => predict(prob, model, &last.transforms, before),
+    let velocity = before
+        .filter(|_| params.motion_prediction || params.registered_start)
+        .map(|before| velocity_step(&last.transforms, before));
+    let start = match &velocity {
+        Some(velocity) if params.motion_prediction => {
+            predict(prob, model, &last.transforms, velocity)
+        }
         _ => last.transforms.clone(),
     };
-    if !params.registered_start {
-        return start;
+    match velocity {
+        Some(velocity) if params.registered_start => {
+            registered_start(prob, model, &start, (&last.transforms, &velocity), index)
+        }
+        // Without a step no part has moved, and none is registered.
+        _ => start,
     }
-    let velocity: Vec<RigidTransform> = match before {
-        Some(before) => last
-            .transforms
-            .iter()
-            .zip(before)
-            .map(|(l, b)| l.compose(&b.inverse()).compose(l))
-            .collect(),
-        None => last.transforms.clone(),
-    };
-    registered_start(prob, model, &start, (&last.transforms, &velocity), index)
+}
+
+/// Each part's constant-velocity step `T^t = T^{t-1} (T^{t-2})^{-1} T^{t-1}` from its
+/// transforms in the last two frames.
+fn velocity_step(last: &[RigidTransform], before: &[RigidTransform]) -> Vec<RigidTransform> {
+    last.iter()
+        .zip(before)
+        .map(|(l, b)| l.compose(&b.inverse()).compose(l))
+        .collect()
 }
 
 /// Trimmed-ICP iterations of each registered start.
@@ -506,8 +514,16 @@ fn registered_start(
     (last, velocity): (&[RigidTransform], &[RigidTransform]),
     index: usize,
 ) -> Vec<RigidTransform> {
+    // A part moving less than σ0 per frame is within the EM's reach; when every part is,
+    // nothing below is needed (the frame's tree, its spacing, β).
+    let moving: Vec<bool> = (0..prob.k)
+        .map(|j| {
+            !model.retired[j]
+                && displacement2(&velocity[j], &last[j], &model.gauss[j]) > prob.sigma2_reset()
+        })
+        .collect();
     let points = &prob.frames[index].points;
-    if points.is_empty() {
+    if points.is_empty() || !moving.contains(&true) {
         return start.to_vec();
     }
     let targets = Targets::new(points);
@@ -518,12 +534,11 @@ fn registered_start(
     (0..prob.k)
         .into_par_iter()
         .map(|j| {
-            let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == j).collect();
-            if model.retired[j] || vertices.len() < MIN_START_VERTICES {
+            if !moving[j] {
                 return start[j];
             }
-            // A part moving less than σ0 per frame is within the EM's reach.
-            if displacement2(&velocity[j], &last[j], &model.gauss[j]) <= prob.sigma2_reset() {
+            let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == j).collect();
+            if vertices.len() < MIN_START_VERTICES {
                 return start[j];
             }
             let stride = vertices.len().div_ceil(START_VERTICES);
@@ -547,26 +562,26 @@ fn registered_start(
         .collect()
 }
 
-/// Constant-velocity start of a frame entering the window:
-/// `T^t = T^{t-1} (T^{t-2})^{-1} T^{t-1}`, per part. A part whose predicted step would
-/// move its spatial Gaussian (mean and spread) by more than σ0 keeps `T^{t-1}`: a part
-/// that is not refitted must not keep extrapolating.
+/// Constant-velocity start of a frame entering the window: each part's `velocity` step
+/// ([`velocity_step`]), except that a part whose step would move its spatial Gaussian
+/// (mean and spread) by more than σ0 keeps `T^{t-1}` (`last`): a part that is not refitted
+/// must not keep extrapolating.
 fn predict(
     prob: &Problem,
     model: &Model,
     last: &[RigidTransform],
-    before: &[RigidTransform],
+    velocity: &[RigidTransform],
 ) -> Vec<RigidTransform> {
     let limit2 = prob.sigma2_reset();
     last.iter()
-        .zip(before)
+        .zip(velocity)
         .zip(&model.gauss)
-        .map(|((l, b), g)| {
-            let p = l.compose(&b.inverse()).compose(l);
-            let dr = p.matrix() - l.matrix();
-            let dm = dr * g.mean + p.translation - l.translation;
-            let disp2 = dm.norm_squared() + (dr * g.covariance * dr.transpose()).trace();
-            if disp2 <= limit2 { p } else { *l }
+        .map(|((l, p), g)| {
+            if displacement2(p, l, g) <= limit2 {
+                *p
+            } else {
+                *l
+            }
         })
         .collect()
 }
