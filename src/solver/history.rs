@@ -1,8 +1,11 @@
 //! The refinement over the whole history ([`super::SolverParams::history_refit`]): once
 //! every frame is final, each part's motion is re-estimated in every frame from its own
-//! vertices, and a part whose vertices one motion carries badly away from the
-//! observations in some run of frames is split in two, each side with its own motion in
-//! every frame of the sequence.
+//! vertices; a part whose vertices another part's motion carries as well as its own gives
+//! up its slot ([`plan_absorb`]); a part whose vertices one motion carries badly away from
+//! the observations in some run of frames is split in two, each side with its own motion
+//! in every frame of the sequence ([`plan_history_split`]); and each vertex that another
+//! part's motion carries clearly better than its own part's moves there
+//! ([`relabel_vertices`]) before a last refit.
 //!
 //! The online moves (`moves.rs`) see only the window: a part that moves apart from its
 //! neighbour for a while (the dancer's head nodding) may be split there and merged back
@@ -11,9 +14,11 @@
 //! final the whole sequence is the evidence. A fit is judged by each vertex's distance to
 //! the frame's nearest observation under a motion, along the moved normal plus the excess
 //! over the sample spacing (clipped): fair to every motion, where the online matches were
-//! made by one, and blind to the sampling. Blind, too, to a part turning about its own axis
-//! of symmetry: the dancer's pelvis, nearly round about the hip axis, fits its thigh's
-//! motion as well as its own, so the two are not told apart here.
+//! made by one, and blind to the sampling. Nearly blind, too, to a part turning about its
+//! own axis of symmetry: the dancer's pelvis, nearly round about the hip axis, is carried
+//! by its thigh's motion only a quarter of the limit² off, which a split of it tells apart
+//! only because the pelvis side is large enough that its fit is not the samples' noise
+//! ([`HistoryScene::weak_excess`]).
 
 use kiddo::SquaredEuclidean;
 use rayon::prelude::*;
@@ -32,6 +37,24 @@ const ROUNDS: usize = 4;
 const ICP_ITERATIONS: usize = 5;
 /// Vertices a side's ICP uses at most (evenly strided): a rigid fit needs a few hundred.
 const FIT_VERTICES: usize = 400;
+/// A split is kept when one side's motion carries the other side's vertices more than
+/// this many times the limit² further off (mean squared excess per vertex, in the worst
+/// run of frames) …
+const STRONG_EXCESS: Real = 2.0;
+/// … and the other side's motion the first side's more than this many times the limit²
+/// (at least; see [`HistoryScene::weak_excess`]): a side that the other motion carries as
+/// well as its own needs no motion of its own. The same bound absorbs a part into another
+/// ([`plan_absorb`]), so that what is split is not merged back.
+///
+/// Both sides past the limit itself (the rule before) missed the dancer's pelvis: nearly
+/// round about the hip axis, its thigh's motion carries it 0.23 × limit² off while the
+/// pelvis's motion carries the thigh 2.6 × limit² off.
+const WEAK_EXCESS: Real = 0.1;
+/// A side fitted to this many observations a frame reaches the limit² on the samples
+/// alone: the two halves of a rigid foot (30 vertices each, ~10 observations a frame)
+/// carry each other 1.0 / 1.1 × limit² off. The weak side's bound is this over its
+/// observations, between [`WEAK_EXCESS`] and 1.
+const FIT_NOISE_POINTS: Real = 10.0;
 /// Each side of a split needs at least this many vertices, and twice [`TINY_PART`] of the
 /// mesh (a small side fits its own motion to the samples: the dancer's foot in two).
 const MIN_SIDE: usize = 20;
@@ -43,6 +66,8 @@ pub(crate) struct HistoryScene<'a> {
     /// Per frame, the median distance between an observation and its nearest other one:
     /// how far a vertex on the surface may be from the nearest observation.
     spacing: Vec<Real>,
+    /// Observations per frame, on average over the frames with some.
+    mean_points: Real,
     clip2: Real,
 }
 
@@ -57,9 +82,16 @@ impl<'a> HistoryScene<'a> {
                 (targets, spacing)
             })
             .unzip();
+        let counts: Vec<usize> = indices
+            .iter()
+            .map(|&i| prob.frames[i].points.len())
+            .filter(|n| *n > 0)
+            .collect();
+        let mean_points = counts.iter().sum::<usize>() as Real / counts.len().max(1) as Real;
         Self {
             frames,
             spacing,
+            mean_points,
             clip2: clip * clip,
         }
     }
@@ -98,6 +130,30 @@ impl<'a> HistoryScene<'a> {
                     .collect()
             })
             .collect()
+    }
+
+    /// The bound, in limit², that a side of `count` of the mesh's `vertices` vertices must
+    /// pass against the other side's motion: [`FIT_NOISE_POINTS`] over its observations a
+    /// frame, between [`WEAK_EXCESS`] and 1 (a small side's own motion fits its samples).
+    fn weak_excess(&self, count: usize, vertices: usize) -> Real {
+        let observed = count as Real * self.mean_points / vertices.max(1) as Real;
+        (FIT_NOISE_POINTS / observed.max(1e-9)).clamp(WEAK_EXCESS, 1.0)
+    }
+
+    /// The median over the frames with points of their sample spacing (0 when none has).
+    fn typical_spacing(&self) -> Real {
+        let mut s: Vec<Real> = self
+            .frames
+            .iter()
+            .zip(&self.spacing)
+            .filter(|(t, _)| !t.points.is_empty())
+            .map(|(_, s)| *s)
+            .collect();
+        if s.is_empty() {
+            return 0.0;
+        }
+        s.sort_by(Real::total_cmp);
+        s[s.len() / 2]
     }
 
     /// The motion of `vertices` in every frame, from the first on: each frame starts from
@@ -325,7 +381,16 @@ fn split_part(
         worst_run(&per_frame, m)
     };
     let limit2 = limit * limit;
-    if !(excess(true) > limit2 && excess(false) > limit2) {
+    let (moved, kept) = (excess(true), excess(false));
+    let second_count = second.iter().filter(|s| **s).count();
+    let weak_count = if moved < kept {
+        second_count
+    } else {
+        n - second_count
+    };
+    if moved.max(kept) <= STRONG_EXCESS * limit2
+        || moved.min(kept) <= scene.weak_excess(weak_count, prob.x.len()) * limit2
+    {
         return None;
     }
     let after: Real = (0..n).map(|s| first_total[s].min(second_total[s])).sum();
@@ -401,4 +466,227 @@ pub(crate) fn apply_history_split(
         frame[child] = *left;
     }
     true
+}
+
+/// Every active part's motion applied to every vertex, over the whole history: what
+/// [`relabel_vertices`] and [`plan_absorb`] read.
+pub(crate) struct CrossCosts {
+    /// The active parts.
+    parts: Vec<usize>,
+    /// `totals[p][v]`: vertex v's summed cost over the frames under `parts[p]`'s motion.
+    totals: Vec<Vec<Real>>,
+    /// `by_label[f][a · P + b]`: the summed cost, in frame f, of the vertices labelled
+    /// `parts[a]` under `parts[b]`'s motion (`P` active parts).
+    by_label: Vec<Vec<Real>>,
+    /// Vertices labelled `parts[a]`.
+    count: Vec<usize>,
+}
+
+impl CrossCosts {
+    /// `labels`: each vertex's part; `motion[f][k]`: part k's transform in final frame f.
+    pub fn new(
+        prob: &Problem,
+        model: &Model,
+        labels: &[usize],
+        scene: &HistoryScene,
+        motion: &[Vec<RigidTransform>],
+    ) -> Self {
+        let parts: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
+        let np = parts.len();
+        let index = |part: usize| parts.iter().position(|p| *p == part);
+        let label_index: Vec<Option<usize>> = labels.iter().map(|l| index(*l)).collect();
+        let all: Vec<usize> = (0..prob.x.len()).collect();
+        // Per part b: each vertex's totals, and per frame the sums by label.
+        let per_part: Vec<(Vec<Real>, Vec<Vec<Real>>)> = parts
+            .par_iter()
+            .map(|&b| {
+                let m: Vec<RigidTransform> = motion.iter().map(|f| f[b]).collect();
+                let costs = scene.costs(prob, &all, &m);
+                let sums = costs
+                    .iter()
+                    .map(|frame| {
+                        let mut s = vec![0.0; np];
+                        for (c, l) in frame.iter().zip(&label_index) {
+                            if let Some(a) = l {
+                                s[*a] += c;
+                            }
+                        }
+                        s
+                    })
+                    .collect();
+                (totals(&costs, all.len()), sums)
+            })
+            .collect();
+        let frames = motion.len();
+        let by_label = (0..frames)
+            .map(|f| {
+                let mut table = vec![0.0; np * np];
+                for (b, (_, sums)) in per_part.iter().enumerate() {
+                    for a in 0..np {
+                        table[a * np + b] = sums[f][a];
+                    }
+                }
+                table
+            })
+            .collect();
+        let mut count = vec![0; np];
+        for a in label_index.into_iter().flatten() {
+            count[a] += 1;
+        }
+        Self {
+            parts,
+            totals: per_part.into_iter().map(|(t, _)| t).collect(),
+            by_label,
+            count,
+        }
+    }
+
+    /// How much further than their own motion part `b`'s carries part `a`'s vertices
+    /// (indices into the active parts): the worst run's mean squared excess per vertex.
+    fn excess(&self, a: usize, b: usize) -> Real {
+        let np = self.parts.len();
+        let per_frame: Vec<Real> = self
+            .by_label
+            .iter()
+            .map(|t| t[a * np + b] - t[a * np + a])
+            .collect();
+        worst_run(&per_frame, self.count[a])
+    }
+
+    /// Relabels part `parts[a]`'s vertices as `parts[b]`'s and drops `a`.
+    fn absorb(&mut self, a: usize, b: usize) {
+        let np = self.parts.len();
+        for t in &mut self.by_label {
+            for x in 0..np {
+                t[b * np + x] += t[a * np + x];
+            }
+            let kept: Vec<Real> = (0..np * np)
+                .filter(|i| i / np != a && i % np != a)
+                .map(|i| t[i])
+                .collect();
+            *t = kept;
+        }
+        self.count[b] += self.count[a];
+        self.count.remove(a);
+        self.totals.remove(a);
+        self.parts.remove(a);
+    }
+}
+
+/// The parts that another part's motion carries as well as their own, as `(into, from)`
+/// merges in order: each time the part with the smallest excess ([`WEAK_EXCESS`] ×
+/// `limit²` at most) under some other part's motion goes into that part, which takes its
+/// vertices (a part with none goes into the part of its Gaussian's nearest vertex).
+/// Fragments the online moves left (the dancer's thigh in three, an arm in five) free
+/// their slots for the splits the history shows.
+pub(crate) fn plan_absorb(
+    prob: &Problem,
+    model: &Model,
+    labels: &[usize],
+    mut cross: CrossCosts,
+    limit: Real,
+) -> Vec<(usize, usize)> {
+    let bound = WEAK_EXCESS * limit * limit;
+    let mut merges = Vec::new();
+    while cross.parts.len() > 1 {
+        let np = cross.parts.len();
+        let best = (0..np)
+            .flat_map(|a| (0..np).filter(move |b| *b != a).map(move |b| (a, b)))
+            .map(|(a, b)| (cross.excess(a, b), a, b))
+            .filter(|(e, a, _)| cross.count[*a] > 0 && *e <= bound)
+            .min_by(|x, y| x.0.total_cmp(&y.0).then((x.1, x.2).cmp(&(y.1, y.2))));
+        let (a, b) = match best {
+            Some((_, a, b)) => (a, b),
+            None => {
+                let Some(a) = (0..np).find(|a| cross.count[*a] == 0) else {
+                    break;
+                };
+                let mean = model.gauss[cross.parts[a]].mean;
+                let nearest = (0..prob.x.len())
+                    .filter(|v| labels[*v] != cross.parts[a])
+                    .min_by(|u, v| {
+                        (prob.x[*u] - mean)
+                            .norm_squared()
+                            .total_cmp(&(prob.x[*v] - mean).norm_squared())
+                    });
+                let Some(b) =
+                    nearest.and_then(|v| cross.parts.iter().position(|p| *p == labels[v]))
+                else {
+                    break;
+                };
+                (a, b)
+            }
+        };
+        merges.push((cross.parts[b], cross.parts[a]));
+        cross.absorb(a, b);
+    }
+    merges
+}
+
+/// How many standard errors a vertex's per-frame cost under its part's motion must lie
+/// above its cost under the best motion for [`relabel_vertices`] to move it: near a hinge
+/// both motions carry a vertex about equally, and the sampling decides each frame.
+const RELABEL_Z: Real = 3.0;
+
+/// Moves vertices to the active part whose motion carries them best over the whole
+/// history: a vertex whose own part's motion costs more, frame by frame, than the best
+/// one's (by [`RELABEL_Z`] standard errors of the mean difference) gets its summed cost
+/// under every active part's motion into its motion evidence, as the excess over its
+/// best on the scale of the limit or the sample spacing, whichever is larger, so that β
+/// follows. A split looks only at the part it splits: the dancer's pelvis, split from its
+/// left thigh, still had a third of its vertices with the torso and the right thigh.
+pub(crate) fn relabel_vertices(
+    prob: &Problem,
+    model: &mut Model,
+    labels: &[usize],
+    scene: &HistoryScene,
+    cross: &CrossCosts,
+    motion: &[Vec<RigidTransform>],
+    limit: Real,
+) {
+    let k = prob.k;
+    let best_of = |v: usize| {
+        (0..cross.parts.len())
+            .min_by(|a, b| {
+                cross.totals[*a][v]
+                    .total_cmp(&cross.totals[*b][v])
+                    .then(a.cmp(b))
+            })
+            .map(|p| cross.parts[p])
+    };
+    let movers: Vec<(usize, usize)> = (0..prob.x.len())
+        .filter_map(|v| best_of(v).filter(|b| *b != labels[v]).map(|b| (v, b)))
+        .filter(|&(v, best)| {
+            let under = |part: usize| -> Vec<Real> {
+                let m: Vec<RigidTransform> = motion.iter().map(|f| f[part]).collect();
+                scene
+                    .costs(prob, &[v], &m)
+                    .into_iter()
+                    .map(|c| c[0])
+                    .collect()
+            };
+            let diff: Vec<Real> = under(labels[v])
+                .iter()
+                .zip(under(best))
+                .map(|(own, b)| own - b)
+                .collect();
+            let n = diff.len() as Real;
+            let mean = diff.iter().sum::<Real>() / n;
+            let var = diff.iter().map(|d| (d - mean).powi(2)).sum::<Real>() / (n - 1.0).max(1.0);
+            mean > 0.0 && mean * mean * n > RELABEL_Z * RELABEL_Z * var
+        })
+        .collect();
+    let lambda = prob.params.motion_evidence.max(1.0);
+    let s2 = (limit * limit).max(scene.typical_spacing().powi(2));
+    for (v, _) in movers {
+        let best = cross
+            .totals
+            .iter()
+            .map(|t| t[v])
+            .fold(Real::INFINITY, Real::min);
+        let row = &mut model.evidence[v * k..(v + 1) * k];
+        for (t, &part) in cross.totals.iter().zip(&cross.parts) {
+            row[part] -= lambda * (t[v] - best) / (2.0 * s2);
+        }
+    }
 }

@@ -169,13 +169,17 @@ pub struct SolverParams {
     /// to the nearest observation plus its excess over the frame's sample spacing, so that
     /// the sampling does not count; then a part whose vertices two such motions explain,
     /// each carrying the other side's vertices more than max(1 % of the diagonal, 3σ) off
-    /// over some 10 frames, is split, into a free slot or one freed by merging two parts
-    /// the final merge of `learn_parts` would join. The online moves only see the window.
-    /// Default `false`; on with `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer
-    /// at K=13, worst frame 1.51 / 0.69 / 2.31 % against 1.65 / 0.87 / 2.24 %, ARI 0.70 /
-    /// 0.83 / 0.69 against 0.67 / 0.82 / 0.69 (the head gets its own part); the robot arm
-    /// at K=5, 0.46 / 0.62 / 0.57 % against 0.56 %; on the Fox, more parts, each tracked
-    /// over the whole clip (Fox Run with `auto`, seed 1: mean 2.3 % against 2.7 %).
+    /// over some 10 frames (one side more than twice that, the other more than a tenth,
+    /// or more for a side with few observations), is split, into a free slot or one freed
+    /// by merging two parts the final merge of `learn_parts` would join; a part that
+    /// another part's motion carries as well as its own is merged into it first, and last
+    /// each vertex that another part's motion carries clearly better, frame after frame,
+    /// moves to it. The online moves only see the window. Default `false`; on with
+    /// `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer at K=13, worst frame
+    /// 1.32 / 0.71 / 2.30 % against 1.65 / 0.87 / 2.24 %, ARI 0.72 / 0.86 / 0.67 against
+    /// 0.67 / 0.82 / 0.69; the robot arm at K=5, 0.48 / 0.62 / 0.57 % against 0.56 %; on
+    /// the Fox, more parts, each tracked over the whole clip (Fox Run with `auto`, seed 1:
+    /// mean 2.3 % against 2.7 %).
     pub history_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample

@@ -12,7 +12,10 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
-use super::history::{HistoryScene, apply_history_split, plan_history_split, refit_parts};
+use super::history::{
+    CrossCosts, HistoryScene, apply_history_split, plan_absorb, plan_history_split, refit_parts,
+    relabel_vertices,
+};
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
     plan_agreeing_merge, plan_birth_missing, plan_birth_outliers, plan_history_merge, plan_merge,
@@ -770,9 +773,12 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 
 /// The refinement over the whole history ([`super::SolverParams::history_refit`]), once
 /// every frame is final: every part's motion re-estimated from its own vertices
-/// ([`refit_parts`]), then the best split over the history ([`plan_history_split`]) into
-/// a free slot, or into one the final merge's rule frees (`plan_history_merge`), until
-/// none is left or K splits were made. Each split and merge is an event of the last frame.
+/// ([`refit_parts`]); the parts another part's motion carries as well as their own merged
+/// into it ([`plan_absorb`]); then the best split over the history
+/// ([`plan_history_split`]) into a free slot, or into one the final merge's rule frees
+/// (`plan_history_merge`), until none is left or K splits were made; last, the vertices
+/// another part's motion carries clearly better moved to it ([`relabel_vertices`]) and
+/// every part refitted. Each split and merge is an event of the last frame.
 fn history_refit(
     prob: &Problem,
     model: &mut Model,
@@ -791,13 +797,19 @@ fn history_refit(
         &scene,
         &mut final_motion(finalized),
     );
+    let labels = labels_of(prob, model);
+    let cross = CrossCosts::new(prob, model, &labels, &scene, &motion_of(finalized));
+    for (into, from) in plan_absorb(prob, model, &labels, cross, limit) {
+        merge(prob, model, into, from);
+        events.push(PartEvent {
+            frame: last_frame,
+            part: from,
+            kind: PartEventKind::Merged { into },
+        });
+    }
     for _ in 0..prob.k {
         let labels = labels_of(prob, model);
-        let motion: Vec<Vec<RigidTransform>> = finalized
-            .iter()
-            .flatten()
-            .map(|f| f.transforms.clone())
-            .collect();
+        let motion = motion_of(finalized);
         let Some(plan) = plan_history_split(prob, model, &labels, &scene, &motion, limit) else {
             break;
         };
@@ -832,6 +844,25 @@ fn history_refit(
             },
         });
     }
+    let (labels, motion) = (labels_of(prob, model), motion_of(finalized));
+    let cross = CrossCosts::new(prob, model, &labels, &scene, &motion);
+    relabel_vertices(prob, model, &labels, &scene, &cross, &motion, limit);
+    refit_parts(
+        prob,
+        model,
+        &labels_of(prob, model),
+        &scene,
+        &mut final_motion(finalized),
+    );
+}
+
+/// Every final frame's transforms, copied.
+fn motion_of(finalized: &[Option<Finalized>]) -> Vec<Vec<RigidTransform>> {
+    finalized
+        .iter()
+        .flatten()
+        .map(|f| f.transforms.clone())
+        .collect()
 }
 
 /// Re-seeds (or retires) every part whose mass `N_k` collapsed in the last M-step.

@@ -402,6 +402,40 @@ fn a_fast_moving_bar_is_tracked_from_registered_starts() {
 }
 
 #[test]
+fn the_history_refit_absorbs_a_part_that_another_carries() {
+    // Three parts on the two halves of a hinged bar: one half holds two, whose motions
+    // carry each other's vertices equally well. The refinement over the history gives one
+    // of them up (a merge event); without it all three stay.
+    let (mesh, frames, labels) = hinged_bar(30, 0.03, 4);
+    let run = |history_refit: bool| {
+        let params = SolverParams {
+            clusters: 3,
+            split_ratio: 0.0,
+            history_refit,
+            ..small_params()
+        };
+        solve(&mesh, &frames, &params, &mut Silent).unwrap()
+    };
+    let active = |out: &SolverOutput| {
+        out.parts
+            .iter()
+            .filter(|p| p.status == PartStatus::Active)
+            .count()
+    };
+    let plain = run(false);
+    assert_eq!(active(&plain), 3);
+    let out = run(true);
+    assert_eq!(active(&out), 2);
+    let ari = crate::metrics::adjusted_rand_index(&out.labels(), &labels);
+    assert!(ari > 0.9, "ARI {ari}");
+    assert!(
+        out.events
+            .iter()
+            .any(|e| matches!(e.kind, PartEventKind::Merged { .. }))
+    );
+}
+
+#[test]
 fn the_history_refit_splits_a_part_that_moved_in_two() {
     // One part in use and a free slot; no online moves: only the refinement over the
     // whole history can find the hinge.
