@@ -229,6 +229,7 @@ pub(crate) fn refit_parts(
 }
 
 /// A split over the whole history.
+#[derive(Clone)]
 pub(crate) struct HistorySplit {
     /// The part split.
     pub part: usize,
@@ -276,25 +277,63 @@ pub(crate) fn plan_history_split(
     scene: &HistoryScene,
     motion: &[Vec<RigidTransform>],
     limit: Real,
+    cache: &mut SplitCache,
 ) -> Option<HistorySplit> {
     let min_side = MIN_SIDE.max((2.0 * TINY_PART * prob.x.len() as Real).ceil() as usize);
     let candidates: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
+    cache.0.resize_with(prob.k, || None);
+    let known = &cache.0;
     // Each part's search is independent (and chained over frames inside): in parallel.
-    let plans: Vec<HistorySplit> = candidates
+    let searched: Vec<Searched> = candidates
         .par_iter()
-        .filter_map(|&part| {
+        .map(|&part| {
             let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == part).collect();
-            if vertices.len() < 2 * min_side {
-                return None;
-            }
             let parent: Vec<RigidTransform> = motion.iter().map(|m| m[part]).collect();
-            split_part(prob, scene, part, &vertices, &parent, min_side, limit)
+            if let Some(seen) = &known[part]
+                && seen.vertices == vertices
+                && seen.parent == parent
+            {
+                return seen.clone();
+            }
+            let plan = if vertices.len() < 2 * min_side {
+                None
+            } else {
+                split_part(prob, scene, part, &vertices, &parent, min_side, limit)
+            };
+            Searched {
+                part,
+                vertices,
+                parent,
+                plan,
+            }
         })
         .collect();
-    plans
-        .into_iter()
+    let best = searched
+        .iter()
+        .filter_map(|s| s.plan.as_ref())
         .max_by(|a, b| a.gain.total_cmp(&b.gain).then(b.part.cmp(&a.part)))
+        .cloned();
+    for s in searched {
+        let part = s.part;
+        cache.0[part] = Some(s);
+    }
+    best
 }
+
+/// One part's split search: its vertices and motion, and what the search found.
+#[derive(Clone)]
+struct Searched {
+    part: usize,
+    vertices: Vec<usize>,
+    parent: Vec<RigidTransform>,
+    plan: Option<HistorySplit>,
+}
+
+/// The split searches already made in one history refit, by part: a search depends only
+/// on the part's vertices and motion (the scene and the limit stay), so a part whose
+/// vertices and motion are as they were is not searched again after another part's split.
+#[derive(Default)]
+pub(crate) struct SplitCache(Vec<Option<Searched>>);
 
 /// Sums each vertex's costs over the frames.
 fn totals(costs: &[Vec<Real>], n: usize) -> Vec<Real> {

@@ -13,8 +13,8 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
-    CrossCosts, HistoryScene, apply_history_split, plan_absorb, plan_history_split, refit_parts,
-    relabel_vertices,
+    CrossCosts, HistoryScene, SplitCache, apply_history_split, plan_absorb, plan_history_split,
+    refit_parts, relabel_vertices,
 };
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
@@ -807,10 +807,13 @@ fn history_refit(
             kind: PartEventKind::Merged { into },
         });
     }
+    let mut searched = SplitCache::default();
     for _ in 0..prob.k {
         let labels = labels_of(prob, model);
         let motion = motion_of(finalized);
-        let Some(plan) = plan_history_split(prob, model, &labels, &scene, &motion, limit) else {
+        let Some(plan) =
+            plan_history_split(prob, model, &labels, &scene, &motion, limit, &mut searched)
+        else {
             break;
         };
         let child = match (0..prob.k).find(|j| model.retired[*j]) {
