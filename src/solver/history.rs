@@ -74,7 +74,7 @@ pub(crate) struct HistoryScene<'a> {
 impl<'a> HistoryScene<'a> {
     /// `indices`: the final frames, in order; `clip`: beyond it a vertex is simply elsewhere.
     pub fn new(prob: &'a Problem, indices: &[usize], clip: Real) -> Self {
-        let (frames, spacing) = indices
+        let (frames, spacing): (Vec<Targets>, Vec<Real>) = indices
             .par_iter()
             .map(|&i| {
                 let targets = Targets::new(&prob.frames[i].points);
@@ -82,9 +82,9 @@ impl<'a> HistoryScene<'a> {
                 (targets, spacing)
             })
             .unzip();
-        let counts: Vec<usize> = indices
+        let counts: Vec<usize> = frames
             .iter()
-            .map(|&i| prob.frames[i].points.len())
+            .map(|t| t.points.len())
             .filter(|n| *n > 0)
             .collect();
         let mean_points = counts.iter().sum::<usize>() as Real / counts.len().max(1) as Real;
@@ -684,18 +684,20 @@ pub(crate) fn relabel_vertices(
     limit: Real,
 ) {
     let k = prob.k;
+    // Each vertex's best part and its summed cost there.
     let best_of = |v: usize| {
         (0..cross.parts.len())
-            .min_by(|a, b| {
-                cross.totals[*a][v]
-                    .total_cmp(&cross.totals[*b][v])
-                    .then(a.cmp(b))
-            })
-            .map(|p| cross.parts[p])
+            .map(|p| (cross.totals[p][v], p))
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+            .map(|(total, p)| (cross.parts[p], total))
     };
-    let movers: Vec<(usize, usize)> = (0..prob.x.len())
-        .filter_map(|v| best_of(v).filter(|b| *b != labels[v]).map(|b| (v, b)))
-        .filter(|&(v, best)| {
+    let movers: Vec<(usize, Real)> = (0..prob.x.len())
+        .filter_map(|v| {
+            best_of(v)
+                .filter(|(b, _)| *b != labels[v])
+                .map(|(b, total)| (v, b, total))
+        })
+        .filter(|&(v, best, _)| {
             let under = |part: usize| -> Vec<Real> {
                 let m: Vec<RigidTransform> = motion.iter().map(|f| f[part]).collect();
                 scene
@@ -714,15 +716,11 @@ pub(crate) fn relabel_vertices(
             let var = diff.iter().map(|d| (d - mean).powi(2)).sum::<Real>() / (n - 1.0).max(1.0);
             mean > 0.0 && mean * mean * n > RELABEL_Z * RELABEL_Z * var
         })
+        .map(|(v, _, total)| (v, total))
         .collect();
     let lambda = prob.params.motion_evidence.max(1.0);
     let s2 = (limit * limit).max(scene.typical_spacing().powi(2));
-    for (v, _) in movers {
-        let best = cross
-            .totals
-            .iter()
-            .map(|t| t[v])
-            .fold(Real::INFINITY, Real::min);
+    for (v, best) in movers {
         let row = &mut model.evidence[v * k..(v + 1) * k];
         for (t, &part) in cross.totals.iter().zip(&cross.parts) {
             row[part] -= lambda * (t[v] - best) / (2.0 * s2);

@@ -790,13 +790,16 @@ fn history_refit(
     let limit = history_limit(prob, model);
     let clip = HISTORY_CLIP * limit;
     let scene = HistoryScene::new(prob, &indices, clip);
-    refit_parts(
-        prob,
-        model,
-        &labels_of(prob, model),
-        &scene,
-        &mut final_motion(finalized),
-    );
+    let refit = |model: &Model, finalized: &mut [Option<Finalized>]| {
+        refit_parts(
+            prob,
+            model,
+            &labels_of(prob, model),
+            &scene,
+            &mut final_motion(finalized),
+        );
+    };
+    refit(model, finalized);
     let labels = labels_of(prob, model);
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion_of(finalized));
     for (into, from) in plan_absorb(prob, model, &labels, cross, limit) {
@@ -850,13 +853,7 @@ fn history_refit(
     let (labels, motion) = (labels_of(prob, model), motion_of(finalized));
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion);
     relabel_vertices(prob, model, &labels, &scene, &cross, &motion, limit);
-    refit_parts(
-        prob,
-        model,
-        &labels_of(prob, model),
-        &scene,
-        &mut final_motion(finalized),
-    );
+    refit(model, finalized);
 }
 
 /// Every final frame's transforms, copied.

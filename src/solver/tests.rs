@@ -401,6 +401,14 @@ fn a_fast_moving_bar_is_tracked_from_registered_starts() {
     assert!(copied > 0.1, "copied starts: off by {copied}");
 }
 
+/// The parts a solve ends with in use.
+fn active_parts(out: &SolverOutput) -> usize {
+    out.parts
+        .iter()
+        .filter(|p| p.status == PartStatus::Active)
+        .count()
+}
+
 #[test]
 fn the_history_refit_absorbs_a_part_that_another_carries() {
     // Three parts on the two halves of a hinged bar: one half holds two, whose motions
@@ -416,16 +424,10 @@ fn the_history_refit_absorbs_a_part_that_another_carries() {
         };
         solve(&mesh, &frames, &params, &mut Silent).unwrap()
     };
-    let active = |out: &SolverOutput| {
-        out.parts
-            .iter()
-            .filter(|p| p.status == PartStatus::Active)
-            .count()
-    };
     let plain = run(false);
-    assert_eq!(active(&plain), 3);
+    assert_eq!(active_parts(&plain), 3);
     let out = run(true);
-    assert_eq!(active(&out), 2);
+    assert_eq!(active_parts(&out), 2);
     let ari = crate::metrics::adjusted_rand_index(&out.labels(), &labels);
     assert!(ari > 0.9, "ARI {ari}");
     assert!(
@@ -450,12 +452,7 @@ fn the_history_refit_splits_a_part_that_moved_in_two() {
         solve(&mesh, &frames, &params, &mut Silent).unwrap()
     };
     let out = run(true);
-    let active = out
-        .parts
-        .iter()
-        .filter(|p| p.status == PartStatus::Active)
-        .count();
-    assert_eq!(active, 2);
+    assert_eq!(active_parts(&out), 2);
     let ari = crate::metrics::adjusted_rand_index(&out.labels(), &labels);
     assert!(ari > 0.9, "ARI {ari}");
     assert!(
@@ -464,10 +461,5 @@ fn the_history_refit_splits_a_part_that_moved_in_two() {
             .any(|e| matches!(e.kind, PartEventKind::Split { .. }))
     );
     let plain = run(false);
-    let active = plain
-        .parts
-        .iter()
-        .filter(|p| p.status == PartStatus::Active)
-        .count();
-    assert_eq!(active, 1);
+    assert_eq!(active_parts(&plain), 1);
 }
