@@ -172,6 +172,48 @@ fn dancer_k13_seed2_is_tracked_once_a_part_is_split() {
     );
 }
 
+// The refinement over the whole history (issue 6) at the true count: the head nods 25°
+// for 40 frames, a fifth of the part it shares with the torso, and a split search started
+// from a third of that part took the top of the torso with it and never found the head
+// (seed 1: ARI 0.72). Started from a tenth as well, the head gets its own part (measured:
+// 188 of its 218 vertices, all head; ARI 0.83, worst soft 1.28 %).
+#[test]
+fn dancer_k13_history_refit_gives_the_nodding_head_its_own_part() {
+    let seq = dancer(&SynthOptions {
+        seed: 1,
+        points_per_frame: Some(1000),
+        ..SynthOptions::default()
+    });
+    let params = SolverParams {
+        clusters: 13,
+        window: 2,
+        seed: 1,
+        history_refit: true,
+        ..SolverParams::default()
+    };
+    let eval = run(&seq, &params);
+    assert_eq!(eval.first_failure(), None);
+    assert_every_frame(&eval, None, 0.02);
+    assert!(eval.ari >= 0.8, "ARI {}", eval.ari);
+    let head = seq
+        .truth
+        .part_names
+        .iter()
+        .position(|n| n == "head")
+        .expect("the dancer has a head");
+    let heads = seq.truth.labels.iter().filter(|l| **l == head).count();
+    let own = eval.composition.iter().any(|(_, parts)| {
+        let total: usize = parts.iter().map(|(_, n)| n).sum();
+        let of_head: usize = parts
+            .iter()
+            .filter(|(p, _)| *p == head)
+            .map(|(_, n)| n)
+            .sum();
+        of_head as f64 >= 0.8 * heads as f64 && of_head as f64 >= 0.9 * total as f64
+    });
+    assert!(own, "no part is the head: {:?}", eval.composition);
+}
+
 #[test]
 fn dancer_k15_is_tracked_over_all_200_frames() {
     dancer_tracked_over_all_frames(15, 1, 0.025);

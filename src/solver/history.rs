@@ -27,9 +27,12 @@ use super::moves::{HISTORY_SPAN, TINY_PART, Targets, as_array, best_fit, divide}
 use super::state::{Model, Problem};
 use crate::geometry::{Real, RigidTransform};
 
-/// The worst-fitted fraction of a part's vertices (by their summed distance over the
-/// sequence) that starts the second motion.
-const SEED_FRACTION: Real = 0.3;
+/// The fractions of a part's vertices, nearest to its worst-fitted vertex (by the summed
+/// distance over the sequence), that start the second motion, one search each. A third
+/// takes in a region whose neighbour is larger than it; a tenth starts on a small
+/// region alone: the dancer's head (a fifth of head and torso) from a third took the top
+/// of the torso with it, and the second motion followed the torso.
+const SEED_FRACTIONS: [Real; 2] = [0.3, 0.1];
 /// Rounds of fitting the second motion and moving each vertex to the motion that
 /// explains it better.
 const ROUNDS: usize = 4;
@@ -138,6 +141,12 @@ impl<'a> HistoryScene<'a> {
     fn weak_excess(&self, count: usize, vertices: usize) -> Real {
         let observed = count as Real * self.mean_points / vertices.max(1) as Real;
         (FIT_NOISE_POINTS / observed.max(1e-9)).clamp(WEAK_EXCESS, 1.0)
+    }
+
+    /// The squared distance scale on which a history cost becomes motion evidence: the
+    /// limit or the sample spacing, whichever is larger.
+    fn evidence_scale2(&self, limit: Real) -> Real {
+        (limit * limit).max(self.typical_spacing().powi(2))
     }
 
     /// The median over the frames with points of their sample spacing (0 when none has).
@@ -347,9 +356,11 @@ fn totals(costs: &[Vec<Real>], n: usize) -> Vec<Real> {
 }
 
 /// Two motions for part `part`'s vertices over the whole history (`parent`: the part's
-/// motion in every frame), if both sides keep [`MIN_SIDE`] and each side's motion carries
-/// the other side's vertices more than `limit` further from the observations than their
-/// own, in some run of [`HISTORY_SPAN`] frames (RMS over the side).
+/// motion in every frame), if both sides keep `min_side` vertices and one side's motion
+/// carries the other side's vertices more than [`STRONG_EXCESS`] × `limit²` further from
+/// the observations than their own, the other way round more than
+/// [`HistoryScene::weak_excess`] × `limit²` (mean per vertex, in the worst run of
+/// [`HISTORY_SPAN`] frames): of the starts [`SEED_FRACTIONS`], the split that gains most.
 fn split_part(
     prob: &Problem,
     scene: &HistoryScene,
@@ -365,16 +376,65 @@ fn split_part(
     let before: Real = one_total.iter().sum();
     // The vertices nearest to the worst-fitted one start the second motion: one region
     // (the worst-fitted vertices alone lie at both ends of a part that a compromise motion
-    // carries, and the two ends make another compromise: the dancer's pelvis and thigh).
+    // carries, and the two ends make another compromise: the dancer's pelvis and thigh),
+    // of each size in [`SEED_FRACTIONS`]; the start whose split gains most wins.
     let worst = (0..n).max_by(|a, b| one_total[*a].total_cmp(&one_total[*b]).then(b.cmp(a)))?;
     let centre = prob.x[vertices[worst]];
     let gap = |s: usize| (prob.x[vertices[s]] - centre).norm_squared();
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|a, b| gap(*a).total_cmp(&gap(*b)).then(a.cmp(b)));
-    let mut second = vec![false; n];
-    for &s in &order[..((n as Real * SEED_FRACTION) as usize).max(min_side)] {
-        second[s] = true;
+    let start = Start {
+        part,
+        vertices,
+        parent,
+        min_side,
+        limit,
+        before,
+    };
+    let mut best: Option<HistorySplit> = None;
+    for fraction in SEED_FRACTIONS {
+        let size = ((n as Real * fraction) as usize).max(min_side).min(n);
+        let mut second = vec![false; n];
+        for &s in &order[..size] {
+            second[s] = true;
+        }
+        if let Some(plan) = two_sides(prob, scene, &start, second)
+            && best.as_ref().is_none_or(|b| plan.gain > b.gain)
+        {
+            best = Some(plan);
+        }
     }
+    best
+}
+
+/// What [`split_part`] splits: the part, its vertices and motion, the least side, the
+/// limit and the part's summed cost under its motion.
+struct Start<'a> {
+    part: usize,
+    vertices: &'a [usize],
+    parent: &'a [RigidTransform],
+    min_side: usize,
+    limit: Real,
+    before: Real,
+}
+
+/// [`split_part`] from one start: `second` marks the vertices that start the second
+/// motion.
+fn two_sides(
+    prob: &Problem,
+    scene: &HistoryScene,
+    start: &Start,
+    mut second: Vec<bool>,
+) -> Option<HistorySplit> {
+    let Start {
+        part,
+        vertices,
+        parent,
+        min_side,
+        limit,
+        before,
+    } = *start;
+    let n = vertices.len();
     let side = |second: &[bool], which: bool| -> Vec<usize> {
         (0..n)
             .filter(|s| second[*s] == which)
@@ -461,16 +521,20 @@ fn split_part(
 }
 
 /// Applies a history split into the free slot `child`: [`divide`] by vertex count, and then
-/// each side's vertices evidence against the other side's motion (the
-/// summed clipped distances, on the evidence's scale) so that β follows the split; every
+/// each side's vertices evidence against the other side's motion (the summed clipped
+/// distances, on [`HistoryScene::evidence_scale2`]) so that β follows the split; every
 /// final frame gets both sides' motions. Returns `false`, changing nothing, when a side
-/// has no proper Gaussian.
+/// has no proper Gaussian. (On the online evidence's scale, 5 % of the diagonal, the
+/// Gaussians of two overlapping sides undid much of a split: in a trial on the dancer,
+/// the kept side of a pelvis–thigh split was left with 31 of its ~300 vertices.)
 pub(crate) fn apply_history_split(
     prob: &Problem,
     model: &mut Model,
     plan: &HistorySplit,
     child: usize,
     motion: &mut [&mut Vec<RigidTransform>],
+    scene: &HistoryScene,
+    limit: Real,
 ) -> bool {
     let parent = plan.part;
     let k = prob.k;
@@ -488,9 +552,7 @@ pub(crate) fn apply_history_split(
         return false;
     }
     let lambda = prob.params.motion_evidence.max(1.0);
-    let s2 = (prob.params.evidence_scale * prob.diag)
-        .powi(2)
-        .max(model.largest_sigma2());
+    let s2 = scene.evidence_scale2(limit);
     for &(v, kept, left) in plan.keep.iter().chain(&plan.leave) {
         let row = &mut model.evidence[v * k..(v + 1) * k];
         row[parent] -= lambda * (kept - left).max(0.0) / (2.0 * s2);
@@ -719,7 +781,7 @@ pub(crate) fn relabel_vertices(
         .map(|(v, _, total)| (v, total))
         .collect();
     let lambda = prob.params.motion_evidence.max(1.0);
-    let s2 = (limit * limit).max(scene.typical_spacing().powi(2));
+    let s2 = scene.evidence_scale2(limit);
     for (v, best) in movers {
         let row = &mut model.evidence[v * k..(v + 1) * k];
         for (t, &part) in cross.totals.iter().zip(&cross.parts) {

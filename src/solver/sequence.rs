@@ -838,7 +838,15 @@ fn history_refit(
                 from
             }
         };
-        if !apply_history_split(prob, model, &plan, child, &mut final_motion(finalized)) {
+        if !apply_history_split(
+            prob,
+            model,
+            &plan,
+            child,
+            &mut final_motion(finalized),
+            &scene,
+            limit,
+        ) {
             break;
         }
         events.push(PartEvent {
