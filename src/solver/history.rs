@@ -675,26 +675,30 @@ impl CrossCosts {
 }
 
 /// The parts that another part's motion carries as well as their own, as `(into, from)`
-/// merges in order: each time the part with the smallest excess ([`WEAK_EXCESS`] ×
-/// `limit²` at most) under some other part's motion goes into that part, which takes its
-/// vertices (a part with none goes into the part of its Gaussian's nearest vertex).
-/// Fragments the online moves left (the dancer's thigh in three, an arm in five) free
-/// their slots for the splits the history shows.
+/// merges in order: each time the part with the smallest excess under some other part's
+/// motion, relative to the bound a split's weak side must pass
+/// ([`HistoryScene::weak_excess`] × `limit²`: what is merged would not be split again), and
+/// within it, goes into that part, which takes its vertices (a part with none goes into the
+/// part of its Gaussian's nearest vertex). Fragments the online moves left (the dancer's
+/// thigh in three, an arm in five) free their slots for the splits the history shows.
+/// (With the bound at [`WEAK_EXCESS`] for every size, it never merged a fragment of the
+/// dancer: a fragment of 40 vertices fits its ~13 samples a frame.)
 pub(crate) fn plan_absorb(
     prob: &Problem,
     model: &Model,
     labels: &[usize],
     mut cross: CrossCosts,
+    scene: &HistoryScene,
     limit: Real,
 ) -> Vec<(usize, usize)> {
-    let bound = WEAK_EXCESS * limit * limit;
+    let bound = |count: usize| scene.weak_excess(count, prob.x.len()) * limit * limit;
     let mut merges = Vec::new();
     while cross.parts.len() > 1 {
         let np = cross.parts.len();
         let best = (0..np)
             .flat_map(|a| (0..np).filter(move |b| *b != a).map(move |b| (a, b)))
-            .map(|(a, b)| (cross.excess(a, b), a, b))
-            .filter(|(e, a, _)| cross.count[*a] > 0 && *e <= bound)
+            .map(|(a, b)| (cross.excess(a, b) / bound(cross.count[a]), a, b))
+            .filter(|(e, a, _)| cross.count[*a] > 0 && *e <= 1.0)
             .min_by(|x, y| x.0.total_cmp(&y.0).then((x.1, x.2).cmp(&(y.1, y.2))));
         let (a, b) = match best {
             Some((_, a, b)) => (a, b),

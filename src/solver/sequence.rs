@@ -802,7 +802,7 @@ fn history_refit(
     refit(model, finalized);
     let labels = labels_of(prob, model);
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion_of(finalized));
-    for (into, from) in plan_absorb(prob, model, &labels, cross, limit) {
+    for (into, from) in plan_absorb(prob, model, &labels, cross, &scene, limit) {
         merge(prob, model, into, from);
         events.push(PartEvent {
             frame: last_frame,
