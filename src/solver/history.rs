@@ -1,7 +1,7 @@
 //! The refinement over the whole history ([`super::SolverParams::history_refit`]): once
 //! every frame is final, each part's motion is re-estimated in every frame from its own
-//! vertices; a part whose vertices another part's motion carries as well as its own gives
-//! up its slot ([`plan_absorb`]); a part whose vertices one motion carries badly away from
+//! vertices; a part whose vertices another part's motion carries within the noise of its
+//! own fit gives up its slot ([`plan_absorb`]); a part whose vertices one motion carries badly away from
 //! the observations in some run of frames is split in two, each side with its own motion
 //! in every frame of the sequence ([`plan_history_split`]); and each vertex that another
 //! part's motion carries clearly better than its own part's moves there
@@ -31,7 +31,8 @@ use crate::geometry::{Real, RigidTransform};
 /// distance over the sequence), that start the second motion, one search each. A third
 /// takes in a region whose neighbour is larger than it; a tenth starts on a small
 /// region alone: the dancer's head (a fifth of head and torso) from a third took the top
-/// of the torso with it, and the second motion followed the torso.
+/// of the torso with it, and the second motion followed the torso. (A part so small that
+/// both starts are its least side is searched once; of equal gains the earlier start wins.)
 const SEED_FRACTIONS: [Real; 2] = [0.3, 0.1];
 /// Rounds of fitting the second motion and moving each vertex to the motion that
 /// explains it better.
@@ -56,7 +57,8 @@ const WEAK_EXCESS: Real = 0.1;
 /// A side fitted to this many observations a frame reaches the limit² on the samples
 /// alone: the two halves of a rigid foot (30 vertices each, ~10 observations a frame)
 /// carry each other 1.0 / 1.1 × limit² off. The weak side's bound is this over its
-/// observations, between [`WEAK_EXCESS`] and 1.
+/// observations, between [`WEAK_EXCESS`] and 1; the same bound absorbs a part of that size
+/// into another ([`plan_absorb`]).
 const FIT_NOISE_POINTS: Real = 10.0;
 /// Each side of a split needs at least this many vertices, and twice [`TINY_PART`] of the
 /// mesh (a small side fits its own motion to the samples: the dancer's foot in two).
@@ -274,11 +276,11 @@ fn worst_run(excess: &[Real], n: usize) -> Real {
 }
 
 /// The best split over the history (the largest gain) of any active part, if some
-/// part's vertices split into two sides each of whose motions carries the other side's
-/// vertices more than `limit` further from the observations (RMS over the side, in some
-/// run of [`HISTORY_SPAN`] frames) than that side's own: the final merge
-/// (`moves::plan_history_merge`) would not join them again. `labels`: each vertex's
-/// part; `motion[f][k]`: part k's transform in final frame f.
+/// part's vertices split into two sides by the rule of [`split_part`]: one side's motion
+/// carries the other's vertices more than [`STRONG_EXCESS`] × `limit²` further from the
+/// observations than their own, the other way round more than
+/// [`HistoryScene::weak_excess`] × `limit²`. `labels`: each vertex's part; `motion[f][k]`:
+/// part k's transform in final frame f.
 pub(crate) fn plan_history_split(
     prob: &Problem,
     model: &Model,
@@ -298,11 +300,10 @@ pub(crate) fn plan_history_split(
         .map(|&part| {
             let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == part).collect();
             let parent: Vec<RigidTransform> = motion.iter().map(|m| m[part]).collect();
-            if let Some(seen) = &known[part]
-                && seen.vertices == vertices
-                && seen.parent == parent
-            {
-                return seen.clone();
+            if let Some(seen) = &known[part] {
+                if seen.vertices == vertices && seen.parent == parent {
+                    return seen.clone();
+                }
             }
             let plan = if vertices.len() < 2 * min_side {
                 None
@@ -392,16 +393,21 @@ fn split_part(
         before,
     };
     let mut best: Option<HistorySplit> = None;
+    let mut sizes: Vec<usize> = Vec::new();
     for fraction in SEED_FRACTIONS {
         let size = ((n as Real * fraction) as usize).max(min_side).min(n);
+        if sizes.contains(&size) {
+            continue;
+        }
+        sizes.push(size);
         let mut second = vec![false; n];
         for &s in &order[..size] {
             second[s] = true;
         }
-        if let Some(plan) = two_sides(prob, scene, &start, second)
-            && best.as_ref().is_none_or(|b| plan.gain > b.gain)
-        {
-            best = Some(plan);
+        if let Some(plan) = two_sides(prob, scene, &start, second) {
+            if best.as_ref().is_none_or(|b| plan.gain > b.gain) {
+                best = Some(plan);
+            }
         }
     }
     best
@@ -674,12 +680,12 @@ impl CrossCosts {
     }
 }
 
-/// The parts that another part's motion carries as well as their own, as `(into, from)`
-/// merges in order: each time the part with the smallest excess under some other part's
-/// motion, relative to the bound a split's weak side must pass
-/// ([`HistoryScene::weak_excess`] × `limit²`: what is merged would not be split again), and
-/// within it, goes into that part, which takes its vertices (a part with none goes into the
-/// part of its Gaussian's nearest vertex). Fragments the online moves left (the dancer's
+/// The parts that another part's motion carries within the noise of their own fit, as
+/// `(into, from)` merges in order: each time, of the parts whose excess under another
+/// part's motion is within the bound a split's weak side must pass
+/// ([`HistoryScene::weak_excess`] × `limit²`: what is merged would not be split again),
+/// the one with the smallest excess relative to its bound goes into that part, which takes
+/// its vertices (a part with none goes into the part of its Gaussian's nearest vertex). Fragments the online moves left (the dancer's
 /// thigh in three, an arm in five) free their slots for the splits the history shows.
 /// (With the bound at [`WEAK_EXCESS`] for every size, it never merged a fragment of the
 /// dancer: a fragment of 40 vertices fits its ~13 samples a frame.)
@@ -697,8 +703,10 @@ pub(crate) fn plan_absorb(
         let np = cross.parts.len();
         let best = (0..np)
             .flat_map(|a| (0..np).filter(move |b| *b != a).map(move |b| (a, b)))
-            .map(|(a, b)| (cross.excess(a, b) / bound(cross.count[a]), a, b))
-            .filter(|(e, a, _)| cross.count[*a] > 0 && *e <= 1.0)
+            .filter(|(a, _)| cross.count[*a] > 0)
+            .map(|(a, b)| (cross.excess(a, b), bound(cross.count[a]), a, b))
+            .filter(|(e, within, _, _)| e <= within)
+            .map(|(e, within, a, b)| (e / within, a, b))
             .min_by(|x, y| x.0.total_cmp(&y.0).then((x.1, x.2).cmp(&(y.1, y.2))));
         let (a, b) = match best {
             Some((_, a, b)) => (a, b),

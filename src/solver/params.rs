@@ -172,11 +172,11 @@ pub struct SolverParams {
     /// over some 10 frames (one side more than twice that, the other more than a tenth,
     /// or more for a side with few observations), is split, into a free slot or one freed
     /// by merging two parts the final merge of `learn_parts` would join; a part that
-    /// another part's motion carries as well as its own is merged into it first, and last
-    /// each vertex that another part's motion carries clearly better, frame after frame,
-    /// moves to it. The online moves only see the window. Default `false`; on with
-    /// `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer at K=13, worst frame
-    /// 1.32 / 0.71 / 2.30 % against 1.65 / 0.87 / 2.24 %, ARI 0.72 / 0.86 / 0.67 against
+    /// another part's motion carries within the noise of its own fit is merged into it
+    /// first, and last each vertex that another part's motion carries clearly better, frame
+    /// after frame, moves to it. The online moves only see the window. Default `false`; on
+    /// with `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer at K=13, worst frame
+    /// 1.28 / 0.71 / 2.28 % against 1.65 / 0.87 / 2.24 %, ARI 0.83 / 0.86 / 0.85 against
     /// 0.67 / 0.82 / 0.69; the robot arm at K=5, 0.48 / 0.62 / 0.57 % against 0.56 %; on
     /// the Fox, more parts, each tracked over the whole clip (Fox Run with `auto`, seed 1:
     /// mean 2.3 % against 2.7 %).

@@ -773,8 +773,8 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 
 /// The refinement over the whole history ([`super::SolverParams::history_refit`]), once
 /// every frame is final: every part's motion re-estimated from its own vertices
-/// ([`refit_parts`]); the parts another part's motion carries as well as their own merged
-/// into it ([`plan_absorb`]); then the best split over the history
+/// ([`refit_parts`]); the parts another part's motion carries within the noise of their
+/// own fit merged into it ([`plan_absorb`]); then the best split over the history
 /// ([`plan_history_split`]) into a free slot, or into one the final merge's rule frees
 /// (`plan_history_merge`), until none is left or K splits were made; last, the vertices
 /// another part's motion carries clearly better moved to it ([`relabel_vertices`]) and
