@@ -404,7 +404,7 @@ fn split_part(
         for &s in &order[..size] {
             second[s] = true;
         }
-        if let Some(plan) = two_sides(prob, scene, &start, second) {
+        if let Some(plan) = start.split(prob, scene, second) {
             if best.as_ref().is_none_or(|b| plan.gain > b.gain) {
                 best = Some(plan);
             }
@@ -424,106 +424,101 @@ struct Start<'a> {
     before: Real,
 }
 
-/// [`split_part`] from one start: `second` marks the vertices that start the second
-/// motion.
-fn two_sides(
-    prob: &Problem,
-    scene: &HistoryScene,
-    start: &Start,
-    mut second: Vec<bool>,
-) -> Option<HistorySplit> {
-    let Start {
-        part,
-        vertices,
-        parent,
-        min_side,
-        limit,
-        before,
-    } = *start;
-    let n = vertices.len();
-    let side = |second: &[bool], which: bool| -> Vec<usize> {
-        (0..n)
-            .filter(|s| second[*s] == which)
-            .map(|s| vertices[s])
-            .collect()
-    };
-    // Both motions fitted, every vertex to the one that explains it better, repeated.
-    let (mut first_motion, mut first_cost, mut first_total);
-    let (mut second_motion, mut second_cost, mut second_total);
-    let mut round = 0;
-    loop {
-        round += 1;
-        first_motion = scene.fit(prob, &side(&second, false), parent);
-        first_cost = scene.costs(prob, vertices, &first_motion);
-        first_total = totals(&first_cost, n);
-        second_motion = scene.fit(prob, &side(&second, true), parent);
-        second_cost = scene.costs(prob, vertices, &second_motion);
-        second_total = totals(&second_cost, n);
-        let next: Vec<bool> = (0..n).map(|s| second_total[s] < first_total[s]).collect();
-        let changed = next != second;
-        second = next;
-        let m = second.iter().filter(|s| **s).count();
-        if m < min_side || n - m < min_side {
+impl Start<'_> {
+    /// [`split_part`] from one start: `second` marks the vertices that start the second
+    /// motion.
+    fn split(
+        &self,
+        prob: &Problem,
+        scene: &HistoryScene,
+        mut second: Vec<bool>,
+    ) -> Option<HistorySplit> {
+        let (vertices, parent, min_side) = (self.vertices, self.parent, self.min_side);
+        let n = vertices.len();
+        let side = |second: &[bool], which: bool| -> Vec<usize> {
+            (0..n)
+                .filter(|s| second[*s] == which)
+                .map(|s| vertices[s])
+                .collect()
+        };
+        // Both motions fitted, every vertex to the one that explains it better, repeated.
+        let (mut first_motion, mut first_cost, mut first_total);
+        let (mut second_motion, mut second_cost, mut second_total);
+        let mut round = 0;
+        loop {
+            round += 1;
+            first_motion = scene.fit(prob, &side(&second, false), parent);
+            first_cost = scene.costs(prob, vertices, &first_motion);
+            first_total = totals(&first_cost, n);
+            second_motion = scene.fit(prob, &side(&second, true), parent);
+            second_cost = scene.costs(prob, vertices, &second_motion);
+            second_total = totals(&second_cost, n);
+            let next: Vec<bool> = (0..n).map(|s| second_total[s] < first_total[s]).collect();
+            let changed = next != second;
+            second = next;
+            let m = second.iter().filter(|s| **s).count();
+            if m < min_side || n - m < min_side {
+                return None;
+            }
+            if !changed || round == ROUNDS {
+                break;
+            }
+        }
+        // Each side against the other's motion, run by run.
+        let excess = |which: bool| -> Real {
+            let per_frame: Vec<Real> = first_cost
+                .iter()
+                .zip(&second_cost)
+                .map(|(a, b)| {
+                    (0..n)
+                        .filter(|s| second[*s] == which)
+                        .map(|s| if which { a[s] - b[s] } else { b[s] - a[s] })
+                        .sum()
+                })
+                .collect();
+            let m = second.iter().filter(|s| **s == which).count();
+            worst_run(&per_frame, m)
+        };
+        let limit2 = self.limit * self.limit;
+        let (moved, kept) = (excess(true), excess(false));
+        let second_count = second.iter().filter(|s| **s).count();
+        let weak_count = if moved < kept {
+            second_count
+        } else {
+            n - second_count
+        };
+        if moved.max(kept) <= STRONG_EXCESS * limit2
+            || moved.min(kept) <= scene.weak_excess(weak_count, prob.x.len()) * limit2
+        {
             return None;
         }
-        if !changed || round == ROUNDS {
-            break;
+        let after: Real = (0..n).map(|s| first_total[s].min(second_total[s])).sum();
+        let (mut keep, mut leave) = (Vec::new(), Vec::new());
+        for s in 0..n {
+            let entry = (vertices[s], first_total[s], second_total[s]);
+            if second[s] {
+                leave.push(entry);
+            } else {
+                keep.push(entry);
+            }
         }
-    }
-    // Each side against the other's motion, run by run.
-    let excess = |which: bool| -> Real {
-        let per_frame: Vec<Real> = first_cost
-            .iter()
-            .zip(&second_cost)
-            .map(|(a, b)| {
-                (0..n)
-                    .filter(|s| second[*s] == which)
-                    .map(|s| if which { a[s] - b[s] } else { b[s] - a[s] })
-                    .sum()
-            })
-            .collect();
-        let m = second.iter().filter(|s| **s == which).count();
-        worst_run(&per_frame, m)
-    };
-    let limit2 = limit * limit;
-    let (moved, kept) = (excess(true), excess(false));
-    let second_count = second.iter().filter(|s| **s).count();
-    let weak_count = if moved < kept {
-        second_count
-    } else {
-        n - second_count
-    };
-    if moved.max(kept) <= STRONG_EXCESS * limit2
-        || moved.min(kept) <= scene.weak_excess(weak_count, prob.x.len()) * limit2
-    {
-        return None;
-    }
-    let after: Real = (0..n).map(|s| first_total[s].min(second_total[s])).sum();
-    let (mut keep, mut leave) = (Vec::new(), Vec::new());
-    for s in 0..n {
-        let entry = (vertices[s], first_total[s], second_total[s]);
-        if second[s] {
-            leave.push(entry);
-        } else {
-            keep.push(entry);
+        // The larger side keeps the part.
+        if leave.len() > keep.len() {
+            std::mem::swap(&mut keep, &mut leave);
+            std::mem::swap(&mut first_motion, &mut second_motion);
+            for e in keep.iter_mut().chain(leave.iter_mut()) {
+                std::mem::swap(&mut e.1, &mut e.2);
+            }
         }
+        Some(HistorySplit {
+            part: self.part,
+            keep,
+            leave,
+            kept_motion: first_motion,
+            left_motion: second_motion,
+            gain: self.before - after,
+        })
     }
-    // The larger side keeps the part.
-    if leave.len() > keep.len() {
-        std::mem::swap(&mut keep, &mut leave);
-        std::mem::swap(&mut first_motion, &mut second_motion);
-        for e in keep.iter_mut().chain(leave.iter_mut()) {
-            std::mem::swap(&mut e.1, &mut e.2);
-        }
-    }
-    Some(HistorySplit {
-        part,
-        keep,
-        leave,
-        kept_motion: first_motion,
-        left_motion: second_motion,
-        gain: before - after,
-    })
 }
 
 /// Applies a history split into the free slot `child`: [`divide`] by vertex count, and then

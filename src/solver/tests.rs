@@ -409,57 +409,55 @@ fn active_parts(out: &SolverOutput) -> usize {
         .count()
 }
 
+/// The hinged bar solved with `params` (no online moves) without and with the history
+/// refit, as `(plain, refit)`; the refit segments it (ARI > 0.9) with an event `kind`.
+fn hinged_bar_history(
+    params: SolverParams,
+    kind: fn(&PartEventKind) -> bool,
+) -> (SolverOutput, SolverOutput) {
+    let (mesh, frames, labels) = hinged_bar(30, 0.03, 4);
+    let run = |history_refit: bool| {
+        let params = SolverParams {
+            split_ratio: 0.0,
+            history_refit,
+            ..params.clone()
+        };
+        solve(&mesh, &frames, &params, &mut Silent).unwrap()
+    };
+    let (plain, refit) = (run(false), run(true));
+    let ari = crate::metrics::adjusted_rand_index(&refit.labels(), &labels);
+    assert!(ari > 0.9, "ARI {ari}");
+    assert!(
+        refit.events.iter().any(|e| kind(&e.kind)),
+        "{:?}",
+        refit.events
+    );
+    (plain, refit)
+}
+
 #[test]
 fn the_history_refit_absorbs_a_part_that_another_carries() {
     // Three parts on the two halves of a hinged bar: one half holds two, whose motions
     // carry each other's vertices equally well. The refinement over the history gives one
     // of them up (a merge event); without it all three stay.
-    let (mesh, frames, labels) = hinged_bar(30, 0.03, 4);
-    let run = |history_refit: bool| {
-        let params = SolverParams {
-            clusters: 3,
-            split_ratio: 0.0,
-            history_refit,
-            ..small_params()
-        };
-        solve(&mesh, &frames, &params, &mut Silent).unwrap()
+    let params = SolverParams {
+        clusters: 3,
+        ..small_params()
     };
-    let plain = run(false);
+    let (plain, refit) = hinged_bar_history(params, |k| matches!(k, PartEventKind::Merged { .. }));
     assert_eq!(active_parts(&plain), 3);
-    let out = run(true);
-    assert_eq!(active_parts(&out), 2);
-    let ari = crate::metrics::adjusted_rand_index(&out.labels(), &labels);
-    assert!(ari > 0.9, "ARI {ari}");
-    assert!(
-        out.events
-            .iter()
-            .any(|e| matches!(e.kind, PartEventKind::Merged { .. }))
-    );
+    assert_eq!(active_parts(&refit), 2);
 }
 
 #[test]
 fn the_history_refit_splits_a_part_that_moved_in_two() {
     // One part in use and a free slot; no online moves: only the refinement over the
     // whole history can find the hinge.
-    let (mesh, frames, labels) = hinged_bar(30, 0.03, 4);
-    let run = |history_refit: bool| {
-        let params = SolverParams {
-            initial_parts: 1,
-            split_ratio: 0.0,
-            history_refit,
-            ..small_params()
-        };
-        solve(&mesh, &frames, &params, &mut Silent).unwrap()
+    let params = SolverParams {
+        initial_parts: 1,
+        ..small_params()
     };
-    let out = run(true);
-    assert_eq!(active_parts(&out), 2);
-    let ari = crate::metrics::adjusted_rand_index(&out.labels(), &labels);
-    assert!(ari > 0.9, "ARI {ari}");
-    assert!(
-        out.events
-            .iter()
-            .any(|e| matches!(e.kind, PartEventKind::Split { .. }))
-    );
-    let plain = run(false);
+    let (plain, refit) = hinged_bar_history(params, |k| matches!(k, PartEventKind::Split { .. }));
     assert_eq!(active_parts(&plain), 1);
+    assert_eq!(active_parts(&refit), 2);
 }
