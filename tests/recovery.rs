@@ -176,7 +176,9 @@ fn dancer_k13_seed2_is_tracked_once_a_part_is_split() {
 // for 40 frames, a fifth of the part it shares with the torso, and a split search started
 // from a third of that part took the top of the torso with it and never found the head
 // (seed 1: ARI 0.72). Started from a tenth as well, the head gets its own part (measured:
-// 191 of its 218 vertices, all head; ARI 0.83, worst soft 1.28 %).
+// 191 of its 218 vertices, all head; ARI 0.83, worst soft 1.28 %); the pelvis's front, which
+// the thigh's motion carries along its surface as well as the pelvis's, goes to the part
+// that reaches it along the surface (ARI 0.94, worst soft 1.26 %).
 #[test]
 fn dancer_k13_history_refit_gives_the_nodding_head_its_own_part() {
     let seq = dancer(&SynthOptions {
@@ -194,7 +196,7 @@ fn dancer_k13_history_refit_gives_the_nodding_head_its_own_part() {
     let eval = run(&seq, &params);
     assert_eq!(eval.first_failure(), None);
     assert_every_frame(&eval, None, 0.02);
-    assert!(eval.ari >= 0.8, "ARI {}", eval.ari);
+    assert!(eval.ari >= 0.9, "ARI {}", eval.ari);
     let head = seq
         .truth
         .part_names

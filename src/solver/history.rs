@@ -5,7 +5,9 @@
 //! the observations in some run of frames is split in two, each side with its own motion
 //! in every frame of the sequence ([`plan_history_split`]); and each vertex that another
 //! part's motion carries clearly better than its own part's moves there
-//! ([`relabel_vertices`]) before a last refit.
+//! ([`relabel_vertices`]), and each vertex that no motion tells apart, cut off along the
+//! surface from the vertices its part clearly carries, goes to the part that reaches it
+//! ([`settle_ambiguous`]), before a last refit.
 //!
 //! The online moves (`moves.rs`) see only the window: a part that moves apart from its
 //! neighbour for a while (the dancer's head nodding) may be split there and merged back
@@ -25,7 +27,7 @@ use rayon::prelude::*;
 
 use super::moves::{HISTORY_SPAN, TINY_PART, Targets, as_array, best_fit, divide};
 use super::state::{Model, Problem};
-use crate::geometry::{Real, RigidTransform};
+use crate::geometry::{Real, RigidTransform, Vec3};
 
 /// The fractions of a part's vertices, nearest to its worst-fitted vertex (by the summed
 /// distance over the sequence), that start the second motion, one search each. A third
@@ -794,5 +796,184 @@ pub(crate) fn relabel_vertices(
         for (t, &part) in cross.totals.iter().zip(&cross.parts) {
             row[part] -= lambda * (t[v] - best) / (2.0 * s2);
         }
+    }
+}
+
+/// How far a part's motion may carry a vertex beyond the best motion, on average per
+/// frame and in units of the evidence scale² ([`HistoryScene::evidence_scale2`]), for
+/// the part to remain one of the vertex's candidates in [`settle_ambiguous`]. A tenth:
+/// at a third (or more) nearly every vertex of the dancer had two candidates and few
+/// anchors were left; at 0.03 the sampling's noise alone made many single candidates.
+const AMBIGUOUS_EXCESS: Real = 0.1;
+
+/// Where the motion cannot tell the parts apart, the surface does. Each vertex's
+/// candidates are the active parts whose motion carries it within [`AMBIGUOUS_EXCESS`]
+/// of the best over the history; a vertex with one candidate, already its label,
+/// anchors that part. A vertex with several candidates that no anchor of its own part
+/// reaches along the surface (through vertices of which the part is a candidate too)
+/// goes to the candidate whose anchors are nearest ([`nearest_anchor`]). The dancer's
+/// pelvis front, moved along its own surface by the thigh's motion (which the
+/// point-to-plane cost does not see), is carried within the noise by both, was labelled
+/// with the thigh, and is cut off from the thigh's anchors: it goes to the pelvis, whose
+/// anchors it touches. Where the part's own anchors do reach the vertex (both sides of a
+/// hinge on one connected surface) its label stays: the nearest anchor would put the
+/// boundary halfway between the parts' anchors, not where the motions part (the
+/// L-junction arm lost 0.1 of ARI that way), and a piece of the mesh that no anchor
+/// reaches keeps its labels. Needs the surface graph; returns `(vertex, part)` for each
+/// vertex whose label changes.
+pub(crate) fn settle_ambiguous(
+    prob: &Problem,
+    labels: &[usize],
+    scene: &HistoryScene,
+    cross: &CrossCosts,
+    limit: Real,
+) -> Vec<(usize, usize)> {
+    let n = prob.x.len();
+    if prob.offsets.len() != n + 1 {
+        return Vec::new();
+    }
+    let frames = cross.by_label.len() as Real;
+    let bound = AMBIGUOUS_EXCESS * scene.evidence_scale2(limit) * frames;
+    let candidates: Vec<Vec<usize>> = (0..n)
+        .map(|v| {
+            let total = |p: usize| cross.totals[p][v];
+            let best = (0..cross.parts.len())
+                .map(total)
+                .fold(Real::INFINITY, Real::min);
+            (0..cross.parts.len())
+                .filter(|p| total(*p) - best <= bound)
+                .map(|p| cross.parts[p])
+                .collect()
+        })
+        .collect();
+    let graph = Surface {
+        x: prob.x,
+        offsets: &prob.offsets,
+        neighbours: &prob.neighbours,
+    };
+    nearest_anchor(&graph, labels, &candidates, prob.k)
+}
+
+/// The welded surface graph (`neighbours[offsets[v]..offsets[v + 1]]`) over the
+/// reference positions.
+struct Surface<'a> {
+    x: &'a [Vec3],
+    offsets: &'a [u32],
+    neighbours: &'a [u32],
+}
+
+/// For every vertex with several `candidates` (parts) that no anchor of its label
+/// reaches, the candidate whose nearest anchor is nearest along the surface (edge
+/// lengths summed; a path from part k's anchor goes only through vertices that have k as
+/// a candidate); a vertex that no candidate's anchor reaches keeps its label. Anchors of
+/// part k: the vertices labelled k whose only candidate is k. Of equal distances the
+/// lower part wins. Returns `(vertex, part)`.
+fn nearest_anchor(
+    graph: &Surface,
+    labels: &[usize],
+    candidates: &[Vec<usize>],
+    k: usize,
+) -> Vec<(usize, usize)> {
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+    let n = labels.len();
+    let has = |v: usize, part: usize| candidates[v].contains(&part);
+    let dist: Vec<Vec<Real>> = (0..k)
+        .into_par_iter()
+        .map(|part| {
+            let mut d = vec![Real::INFINITY; n];
+            let mut heap = BinaryHeap::new();
+            for v in 0..n {
+                if labels[v] == part && candidates[v] == [part] {
+                    d[v] = 0.0;
+                    heap.push(Reverse((0u64, v)));
+                }
+            }
+            // Distances are non-negative, so their bit patterns order as they do.
+            while let Some(Reverse((bits, v))) = heap.pop() {
+                let dv = Real::from_bits(bits);
+                if dv > d[v] {
+                    continue;
+                }
+                let range = graph.offsets[v] as usize..graph.offsets[v + 1] as usize;
+                for &u in &graph.neighbours[range] {
+                    let u = u as usize;
+                    let du = dv + (graph.x[u] - graph.x[v]).norm();
+                    if has(u, part) && du < d[u] {
+                        d[u] = du;
+                        heap.push(Reverse((du.to_bits(), u)));
+                    }
+                }
+            }
+            d
+        })
+        .collect();
+    (0..n)
+        .filter(|v| candidates[*v].len() > 1)
+        .filter_map(|v| {
+            candidates[v]
+                .iter()
+                .copied()
+                .filter(|part| dist[*part][v].is_finite())
+                .min_by(|a, b| dist[*a][v].total_cmp(&dist[*b][v]).then(a.cmp(b)))
+                .filter(|part| *part != labels[v] && !dist[labels[v]][v].is_finite())
+                .map(|part| (v, part))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A path of ten vertices a unit apart, and a separate edge (vertices 10, 11).
+    fn path_and_edge() -> (Vec<Vec3>, Vec<u32>, Vec<u32>) {
+        let x: Vec<Vec3> = (0..12).map(|i| Vec3::new(i as Real, 0.0, 0.0)).collect();
+        let mut offsets = vec![0];
+        let mut neighbours = Vec::new();
+        for v in 0..12u32 {
+            let around: &[u32] = match v {
+                0 => &[1],
+                9 => &[8],
+                10 => &[11],
+                11 => &[10],
+                _ => &[v - 1, v + 1],
+            };
+            neighbours.extend_from_slice(around);
+            offsets.push(neighbours.len() as u32);
+        }
+        (x, offsets, neighbours)
+    }
+
+    #[test]
+    fn ambiguous_vertices_cut_off_from_their_part_go_to_the_part_that_reaches_them() {
+        let (x, offsets, neighbours) = path_and_edge();
+        let graph = Surface {
+            x: &x,
+            offsets: &offsets,
+            neighbours: &neighbours,
+        };
+        // Only part 0 carries 0–2 and 5, only part 1 carries 7–9; either carries 3, 4, 6
+        // and the edge.
+        let candidates: Vec<Vec<usize>> = (0..12)
+            .map(|v| match v {
+                0..=2 | 5 => vec![0],
+                7..=9 => vec![1],
+                _ => vec![0, 1],
+            })
+            .collect();
+        let labels = vec![0, 0, 0, 1, 1, 0, 0, 1, 1, 1, 1, 1];
+        // 3 and 4 are cut off from part 1's anchors by 5; 6 is next to both parts' anchors
+        // and keeps its label; the edge has no anchor and keeps its labels.
+        assert_eq!(
+            nearest_anchor(&graph, &labels, &candidates, 2),
+            vec![(3, 0), (4, 0)]
+        );
+        let mut six = labels.clone();
+        six[6] = 1;
+        assert_eq!(
+            nearest_anchor(&graph, &six, &candidates, 2),
+            vec![(3, 0), (4, 0)]
+        );
     }
 }

@@ -174,12 +174,15 @@ pub struct SolverParams {
     /// by merging two parts the final merge of `learn_parts` would join; a part that
     /// another part's motion carries within the noise of its own fit is merged into it
     /// first, and last each vertex that another part's motion carries clearly better, frame
-    /// after frame, moves to it. The online moves only see the window. Default `false`; on
-    /// with `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer at K=13, worst frame
-    /// 1.28 / 0.71 / 2.28 % against 1.65 / 0.87 / 2.24 %, ARI 0.83 / 0.86 / 0.85 against
-    /// 0.67 / 0.82 / 0.69; the robot arm at K=5, 0.48 / 0.62 / 0.57 % against 0.56 %; on
-    /// the Fox, more parts, each tracked over the whole clip (Fox Run with `auto`, seed 1:
-    /// mean 2.3 % against 2.7 %).
+    /// after frame, moves to it, and each vertex that the motions do not tell apart (within
+    /// a tenth of the square of that distance or of the sample spacing, on average per
+    /// frame) moves to the part nearest along the surface when its own part's clearly
+    /// carried vertices do not reach it. The online moves only see the window. Default
+    /// `false`; on with `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer at
+    /// K=13, worst frame 1.26 / 0.71 / 2.23 % against 1.65 / 0.87 / 2.24 %, ARI 0.94 / 0.98
+    /// / 0.92 against 0.67 / 0.82 / 0.69; the robot arm at K=5, 0.48 / 0.62 / 0.57 %
+    /// against 0.56 %; on the Fox, more parts, each tracked over the whole clip (Fox Run
+    /// with `auto`, seed 1: mean 2.2 % against 2.7 %).
     pub history_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample

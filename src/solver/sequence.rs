@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
     CrossCosts, HistoryScene, SplitCache, apply_history_split, plan_absorb, plan_history_split,
-    refit_parts, relabel_vertices,
+    refit_parts, relabel_vertices, settle_ambiguous,
 };
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
@@ -777,8 +777,9 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 /// own fit merged into it ([`plan_absorb`]); then the best split over the history
 /// ([`plan_history_split`]) into a free slot, or into one the final merge's rule frees
 /// (`plan_history_merge`), until none is left or K splits were made; last, the vertices
-/// another part's motion carries clearly better moved to it ([`relabel_vertices`]) and
-/// every part refitted. Each split and merge is an event of the last frame.
+/// another part's motion carries clearly better moved to it ([`relabel_vertices`]), those
+/// that no motion tells apart and the surface cuts off from their part's vertices moved
+/// to the part that reaches them ([`settle_ambiguous`]), and every part refitted. Each split and merge is an event of the last frame.
 fn history_refit(
     prob: &Problem,
     model: &mut Model,
@@ -861,7 +862,32 @@ fn history_refit(
     let (labels, motion) = (labels_of(prob, model), motion_of(finalized));
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion);
     relabel_vertices(prob, model, &labels, &scene, &cross, &motion, limit);
+    settle(prob, model, &scene, &cross, limit);
     refit(model, finalized);
+}
+
+/// How much more likely, in log, a vertex that [`settle_ambiguous`] moves is made to be
+/// in its new part than in its old one.
+const SETTLE_MARGIN: Real = 2.0;
+
+/// Moves each vertex that [`settle_ambiguous`] gives another part there, through its
+/// motion evidence: the new part gets the log ratio of β between the old part and it,
+/// and [`SETTLE_MARGIN`] more.
+fn settle(
+    prob: &Problem,
+    model: &mut Model,
+    scene: &HistoryScene,
+    cross: &CrossCosts,
+    limit: Real,
+) {
+    let k = prob.k;
+    let spatial = Spatial::compute(prob, model);
+    let labels: Vec<usize> = spatial.beta.chunks(k).map(argmax).collect();
+    for (v, part) in settle_ambiguous(prob, &labels, scene, cross, limit) {
+        let row = spatial.beta_row(v, k);
+        let gap = row[labels[v]].ln() - row[part].max(Real::MIN_POSITIVE).ln();
+        model.evidence[v * k + part] += gap + SETTLE_MARGIN;
+    }
 }
 
 /// Every final frame's transforms, copied.

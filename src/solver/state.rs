@@ -118,11 +118,12 @@ impl<'a> Problem<'a> {
         .with_surface_graph(triangles)
     }
 
-    /// Builds the welded surface graph when the smoothness term is on: vertices at the
-    /// same position are one node (each copy's neighbours are the union of the copies'),
-    /// edges come from the triangles.
+    /// Builds the welded surface graph when the smoothness term or the history refit is
+    /// on (its settling of ambiguous vertices walks it): vertices at the same position
+    /// are one node (each copy's neighbours are the union of the copies'), edges come
+    /// from the triangles.
     fn with_surface_graph(mut self, triangles: &[[u32; 3]]) -> Self {
-        if !(self.params.smoothness > 0.0) {
+        if !(self.params.smoothness > 0.0 || self.params.history_refit) {
             return self;
         }
         let n = self.x.len();
