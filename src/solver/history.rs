@@ -7,7 +7,9 @@
 //! part's motion carries clearly better than its own part's moves there
 //! ([`relabel_vertices`]), and each vertex that no motion tells apart, cut off along the
 //! surface from the vertices its part clearly carries, goes to the part that reaches it
-//! ([`settle_ambiguous`]), before a last refit.
+//! ([`settle_ambiguous`]), and each piece of a part cut off along the surface from the
+//! part's largest piece goes, vertex by vertex, to the touching part that carries it
+//! best ([`settle_strays`]), before a last refit.
 //!
 //! The online moves (`moves.rs`) see only the window: a part that moves apart from its
 //! neighbour for a while (the dancer's head nodding) may be split there and merged back
@@ -854,6 +856,117 @@ pub(crate) fn settle_ambiguous(
     nearest_anchor(&graph, labels, &candidates, prob.k)
 }
 
+/// Vertices cut off along the surface from the rest of their part: for each active part,
+/// every connected piece of its vertices (along the surface, through vertices of the
+/// part) but its largest goes, vertex by vertex, to whichever of its part and the parts
+/// that the piece touches carries it best over the history. A piece that touches no
+/// other part keeps its label (a part may hold several pieces of a mesh that is not one
+/// surface). On the Fox *Run* clip (290 welded vertices) a part of 38 vertices scattered
+/// over six pieces of the shoulder, back and hind leg, fitted to all of them and right
+/// for none, and pieces of the thigh left with the hip's part were 5 % to 20 % of the
+/// diagonal off. Needs the surface graph; returns `(vertex, part)` for each vertex whose
+/// label changes.
+pub(crate) fn settle_strays(
+    prob: &Problem,
+    labels: &[usize],
+    cross: &CrossCosts,
+) -> Vec<(usize, usize)> {
+    let n = prob.x.len();
+    if prob.offsets.len() != n + 1 {
+        return Vec::new();
+    }
+    let graph = Surface {
+        x: prob.x,
+        offsets: &prob.offsets,
+        neighbours: &prob.neighbours,
+    };
+    let index: Vec<Option<usize>> = (0..prob.k)
+        .map(|part| cross.parts.iter().position(|p| *p == part))
+        .collect();
+    let mut moves = Vec::new();
+    for (piece, touching) in stray_pieces(&graph, labels, prob.k) {
+        let own = labels[piece[0]];
+        let options: Vec<usize> = std::iter::once(own)
+            .chain(touching)
+            .filter(|p| index[*p].is_some())
+            .collect();
+        for &v in &piece {
+            let best = options
+                .iter()
+                .copied()
+                .min_by(|a, b| {
+                    let cost = |p: usize| cross.totals[index[p].expect("an active part")][v];
+                    cost(*a).total_cmp(&cost(*b)).then(a.cmp(b))
+                })
+                .unwrap_or(own);
+            if best != own {
+                moves.push((v, best));
+            }
+        }
+    }
+    moves
+}
+
+/// Each part's connected pieces along the surface (through vertices of the part) but its
+/// largest (of equal sizes, the one with the lowest vertex), each with the other parts
+/// that it touches, in order; pieces that touch no other part are left out.
+fn stray_pieces(graph: &Surface, labels: &[usize], k: usize) -> Vec<(Vec<usize>, Vec<usize>)> {
+    let n = labels.len();
+    let mut piece_of = vec![usize::MAX; n];
+    let mut pieces: Vec<Vec<usize>> = Vec::new();
+    for start in 0..n {
+        if piece_of[start] != usize::MAX {
+            continue;
+        }
+        let id = pieces.len();
+        piece_of[start] = id;
+        let mut piece = vec![start];
+        let mut next = 0;
+        while next < piece.len() {
+            let v = piece[next];
+            next += 1;
+            let range = graph.offsets[v] as usize..graph.offsets[v + 1] as usize;
+            for &u in &graph.neighbours[range] {
+                let u = u as usize;
+                if labels[u] == labels[start] && piece_of[u] == usize::MAX {
+                    piece_of[u] = id;
+                    piece.push(u);
+                }
+            }
+        }
+        piece.sort_unstable();
+        pieces.push(piece);
+    }
+    // Pieces are found in order of their lowest vertex: the first of the largest wins.
+    let mut largest: Vec<Option<usize>> = vec![None; k];
+    for (id, piece) in pieces.iter().enumerate() {
+        let slot = &mut largest[labels[piece[0]]];
+        if slot.is_none_or(|l| pieces[l].len() < piece.len()) {
+            *slot = Some(id);
+        }
+    }
+    pieces
+        .into_iter()
+        .enumerate()
+        .filter(|(id, piece)| largest[labels[piece[0]]] != Some(*id))
+        .filter_map(|(_, piece)| {
+            let own = labels[piece[0]];
+            let mut touching: Vec<usize> = piece
+                .iter()
+                .flat_map(|&v| {
+                    graph.neighbours[graph.offsets[v] as usize..graph.offsets[v + 1] as usize]
+                        .iter()
+                        .map(|u| labels[*u as usize])
+                })
+                .filter(|l| *l != own)
+                .collect();
+            touching.sort_unstable();
+            touching.dedup();
+            (!touching.is_empty()).then_some((piece, touching))
+        })
+        .collect()
+}
+
 /// The welded surface graph (`neighbours[offsets[v]..offsets[v + 1]]`) over the
 /// reference positions.
 struct Surface<'a> {
@@ -974,6 +1087,29 @@ mod tests {
         assert_eq!(
             nearest_anchor(&graph, &six, &candidates, 2),
             vec![(3, 0), (4, 0)]
+        );
+    }
+
+    #[test]
+    fn pieces_cut_off_from_their_part_are_strays_unless_they_touch_no_other_part() {
+        let (x, offsets, neighbours) = path_and_edge();
+        let graph = Surface {
+            x: &x,
+            offsets: &offsets,
+            neighbours: &neighbours,
+        };
+        // Part 0: 0–2 (its largest piece) and 4–5; part 1: 3, 6–9 (its largest) and the
+        // edge, which touches no other part.
+        let labels = vec![0, 0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1];
+        assert_eq!(
+            stray_pieces(&graph, &labels, 2),
+            vec![(vec![3], vec![0]), (vec![4, 5], vec![1])]
+        );
+        // Of two largest pieces of equal size, the one with the lower vertex stays.
+        let labels = vec![0, 0, 1, 1, 1, 1, 1, 0, 0, 1, 1, 1];
+        assert_eq!(
+            stray_pieces(&graph, &labels, 2),
+            vec![(vec![7, 8], vec![1]), (vec![9], vec![0])]
         );
     }
 }

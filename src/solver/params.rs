@@ -177,12 +177,14 @@ pub struct SolverParams {
     /// after frame, moves to it, and each vertex that the motions do not tell apart (within
     /// a tenth of the square of that distance or of the sample spacing, on average per
     /// frame) moves to the part nearest along the surface when its own part's clearly
-    /// carried vertices do not reach it. The online moves only see the window. Default
+    /// carried vertices do not reach it; each piece of a part that the surface cuts off
+    /// from the part's largest piece goes, vertex by vertex, to whichever of its part and
+    /// the parts it touches carries it best. The online moves only see the window. Default
     /// `false`; on with `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer at
-    /// K=13, worst frame 1.26 / 0.71 / 2.23 % against 1.65 / 0.87 / 2.24 %, ARI 0.94 / 0.98
+    /// K=13, worst frame 1.27 / 0.72 / 2.03 % against 1.65 / 0.87 / 2.24 %, ARI 0.94 / 0.98
     /// / 0.92 against 0.67 / 0.82 / 0.69; the robot arm at K=5, 0.48 / 0.62 / 0.57 %
     /// against 0.56 %; on the Fox, more parts, each tracked over the whole clip (Fox Run
-    /// with `auto`, seed 1: mean 2.2 % against 2.7 %).
+    /// with `auto`, seed 1: mean 2.1 % against 2.7 %).
     pub history_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample

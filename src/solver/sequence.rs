@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
     CrossCosts, HistoryScene, SplitCache, apply_history_split, plan_absorb, plan_history_split,
-    refit_parts, relabel_vertices, settle_ambiguous,
+    refit_parts, relabel_vertices, settle_ambiguous, settle_strays,
 };
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
@@ -779,7 +779,10 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 /// (`plan_history_merge`), until none is left or K splits were made; last, the vertices
 /// another part's motion carries clearly better moved to it ([`relabel_vertices`]), those
 /// that no motion tells apart and the surface cuts off from their part's vertices moved
-/// to the part that reaches them ([`settle_ambiguous`]), and every part refitted. Each split and merge is an event of the last frame.
+/// to the part that reaches them ([`settle_ambiguous`]), the pieces of a part cut off
+/// along the surface from its largest moved to the touching part that carries them best
+/// ([`settle_strays`]), and every part refitted. Each split and merge is an event of the
+/// last frame.
 fn history_refit(
     prob: &Problem,
     model: &mut Model,
@@ -866,13 +869,14 @@ fn history_refit(
     refit(model, finalized);
 }
 
-/// How much more likely, in log, a vertex that [`settle_ambiguous`] moves is made to be
-/// in its new part than in its old one.
+/// How much more likely, in log, a vertex that [`settle_ambiguous`] or [`settle_strays`]
+/// moves is made to be in its new part than in its old one.
 const SETTLE_MARGIN: Real = 2.0;
 
-/// Moves each vertex that [`settle_ambiguous`] gives another part there, through its
-/// motion evidence: the new part gets the log ratio of β between the old part and it,
-/// and [`SETTLE_MARGIN`] more.
+/// Moves each vertex that [`settle_ambiguous`] gives another part there, then each that
+/// [`settle_strays`] gives another part on the labels that result, through its motion
+/// evidence: the new part gets the log ratio of β between the old part and it, and
+/// [`SETTLE_MARGIN`] more.
 fn settle(
     prob: &Problem,
     model: &mut Model,
@@ -884,6 +888,13 @@ fn settle(
     let spatial = Spatial::compute(prob, model);
     let labels: Vec<usize> = spatial.beta.chunks(k).map(argmax).collect();
     for (v, part) in settle_ambiguous(prob, &labels, scene, cross, limit) {
+        let row = spatial.beta_row(v, k);
+        let gap = row[labels[v]].ln() - row[part].max(Real::MIN_POSITIVE).ln();
+        model.evidence[v * k + part] += gap + SETTLE_MARGIN;
+    }
+    let spatial = Spatial::compute(prob, model);
+    let labels: Vec<usize> = spatial.beta.chunks(k).map(argmax).collect();
+    for (v, part) in settle_strays(prob, &labels, cross) {
         let row = spatial.beta_row(v, k);
         let gap = row[labels[v]].ln() - row[part].max(Real::MIN_POSITIVE).ln();
         model.evidence[v * k + part] += gap + SETTLE_MARGIN;

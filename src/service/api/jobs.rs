@@ -171,8 +171,10 @@ pub struct ParamsDoc {
     /// After the last frame, re-estimate every part's motion over the whole history from
     /// its own vertices, merge parts another part's motion carries within the noise,
     /// split parts that two motions explain, move vertices to the part whose motion
-    /// carries them clearly better, and give those no motion tells apart to the part that
-    /// reaches them along the surface (default false; true with `"clusters": "auto"`).
+    /// carries them clearly better, give those no motion tells apart to the part that
+    /// reaches them along the surface, and the pieces of a part that the surface cuts off
+    /// from its largest to the touching part that carries them best (default false; true
+    /// with `"clusters": "auto"`).
     history_refit: Option<bool>,
     /// Register each part's start on a new frame's points when it is off them, for fast
     /// motion (default false; true with `"clusters": "auto"`).
