@@ -125,6 +125,10 @@ struct EvaluateArgs {
     /// parts that two motions explain.
     #[arg(long)]
     history_refit: bool,
+    /// With --history-refit: refits also start from the touching parts' motions, and the
+    /// observations a motion leaves unexplained count against it.
+    #[arg(long)]
+    coverage_refit: bool,
     /// Register each part's start on a new frame's points when it is off them.
     #[arg(long)]
     registered_start: bool,
@@ -187,6 +191,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         area_prior: a.area_prior,
         learn_parts: a.learn_parts,
         history_refit: a.history_refit,
+        coverage_refit: a.coverage_refit,
         registered_start: a.registered_start,
         initial_parts: a.initial_parts,
         ..d

@@ -168,3 +168,56 @@ fn cesium_man_walk_is_tracked_against_its_posed_truth() {
     assert!(mean < 0.025, "soft error mean {:.2} %", mean * 100.0);
     assert!(max < 0.035, "soft error max {:.2} %", max * 100.0);
 }
+
+/// Fox *Run* (35 frames at 30 fps, 22 joints, every vertex observed, data seed 1) with
+/// `"clusters": "auto"` (solver seed 3) is tracked within the bounds, and
+/// `coverage_refit`, which `auto` turns on, is what brings it there. Measured: soft error
+/// mean 1.50 %, max 3.73 %; without the coverage refit mean 2.22 %, max 2.91 %. (The same
+/// clip through `synth gltf` files and `run`, whose mesh and points pass through `f32`,
+/// gives 1.18 % / 1.94 % and 2.09 % / 3.64 %: on real models the result moves with such
+/// small differences.)
+#[test]
+fn fox_run_is_tracked_with_auto_and_the_coverage_refit_brings_it_within_bounds() {
+    use rigidity::evaluation::evaluate;
+    use rigidity::solver::{AUTO_CLUSTERS, Silent, SolverParams, expand_auto_clusters, solve};
+    use rigidity::synth::{SynthOptions, from_gltf};
+
+    let model = SkinnedModel::from_bytes(&model_bytes("Fox.glb"), &Limits::default()).unwrap();
+    let clip = model.clip_index("Run").expect("the Fox has a Run clip");
+    let opts = SynthOptions {
+        seed: 1,
+        ..Default::default()
+    };
+    let sequence = from_gltf(&model, clip, 30.0, &opts);
+    assert_eq!(sequence.frames.len(), 35);
+    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": 3});
+    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
+    let with: SolverParams = serde_json::from_value(auto).unwrap();
+    assert!(with.coverage_refit);
+    let without = SolverParams {
+        coverage_refit: false,
+        ..with.clone()
+    };
+    let soft = |params: &SolverParams| -> (f64, f64) {
+        let output = solve(&sequence.mesh, &sequence.frames, params, &mut Silent).unwrap();
+        let soft: Vec<f64> = evaluate(&sequence, &output)
+            .frames
+            .iter()
+            .map(|f| f.soft)
+            .collect();
+        let mean = soft.iter().sum::<f64>() / soft.len() as f64;
+        (mean, soft.iter().copied().fold(0.0, f64::max))
+    };
+    let (mean, max) = soft(&with);
+    let (mean_without, max_without) = soft(&without);
+    eprintln!(
+        "Fox Run, auto: soft mean {:.2} %, max {:.2} %; without the coverage refit {:.2} %, {:.2} %",
+        mean * 100.0,
+        max * 100.0,
+        mean_without * 100.0,
+        max_without * 100.0
+    );
+    assert!(mean <= 0.02, "soft error mean {:.2} %", mean * 100.0);
+    assert!(max <= 0.04, "soft error max {:.2} %", max * 100.0);
+    assert!(mean < mean_without, "the coverage refit does not help");
+}

@@ -132,6 +132,7 @@ async fn clusters_auto_learns_the_number_of_parts() {
     assert_eq!(job["params"]["initial_parts"], 6);
     assert_eq!(job["params"]["registered_start"], true);
     assert_eq!(job["params"]["history_refit"], true);
+    assert_eq!(job["params"]["coverage_refit"], true);
     let id = job["id"].as_str().unwrap();
     let job = wait_job(c, b, id, LONG, is_final).await;
     assert_eq!(job["status"], "succeeded", "{job}");

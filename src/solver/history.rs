@@ -9,7 +9,9 @@
 //! surface from the vertices its part clearly carries, goes to the part that reaches it
 //! ([`settle_ambiguous`]), and each piece of a part cut off along the surface from the
 //! part's largest piece goes, vertex by vertex, to the touching part that carries it
-//! best ([`settle_strays`]), before a last refit.
+//! best ([`settle_strays`]), before a last refit. With `coverage_refit` the refits also
+//! start from the touching parts' motions and count the observations a motion leaves
+//! unexplained ([`refit_parts`]).
 //!
 //! The online moves (`moves.rs`) see only the window: a part that moves apart from its
 //! neighbour for a while (the dancer's head nodding) may be split there and merged back
@@ -204,7 +206,14 @@ impl<'a> HistoryScene<'a> {
 
 /// Re-estimates every active part's motion over the whole sequence from its vertices
 /// (`labels`), frame by frame as [`HistoryScene::fit`] does, and keeps, per frame, the
-/// refit where its vertices cost less than under the motion they had.
+/// refit where its vertices cost less than under the motion they had. With
+/// [`super::SolverParams::coverage_refit`] the part is also refitted from the motion of
+/// each part that touches it along the surface, and a frame's candidate motions (the
+/// old one among them) are judged by the vertices' cost plus the observations left
+/// unexplained: each observation's squared distance (clipped) to the nearest vertex of
+/// any part, this one moved by the candidate and the others as they were. The vertices'
+/// cost alone is satisfied wherever the part lands on observed surface, another part's
+/// included.
 pub(crate) fn refit_parts(
     prob: &Problem,
     model: &Model,
@@ -213,25 +222,107 @@ pub(crate) fn refit_parts(
     motion: &mut [&mut Vec<RigidTransform>],
 ) {
     let parts: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
+    let cover = prob.params.coverage_refit;
+    let adjacent = if cover {
+        touching_parts(prob, labels, &model.retired)
+    } else {
+        vec![Vec::new(); prob.k]
+    };
+    let members: Vec<Vec<usize>> = (0..prob.k)
+        .map(|q| (0..prob.x.len()).filter(|v| labels[*v] == q).collect())
+        .collect();
+    let frozen: Vec<Vec<RigidTransform>> = motion.iter().map(|m| m.to_vec()).collect();
+    // Per frame and observation, as the parts are: the squared distance (clipped) to the
+    // nearest part's vertices, that part, and the distance to the second nearest part's.
+    let nearest: Vec<Vec<(Real, usize, Real)>> = if cover {
+        scene
+            .frames
+            .par_iter()
+            .zip(&frozen)
+            .map(|(targets, m)| {
+                let mut best = vec![(scene.clip2, usize::MAX, scene.clip2); targets.points.len()];
+                for &q in &parts {
+                    if members[q].is_empty() {
+                        continue;
+                    }
+                    let moved: Vec<Vec3> =
+                        members[q].iter().map(|&v| m[q].apply(&prob.x[v])).collect();
+                    let t = Targets::new(&moved);
+                    for (o, b) in targets.points.iter().zip(best.iter_mut()) {
+                        let d = t
+                            .tree
+                            .nearest_one::<SquaredEuclidean>(&as_array(o))
+                            .distance
+                            .min(scene.clip2);
+                        if d < b.0 {
+                            *b = (d, q, b.0);
+                        } else if d < b.2 {
+                            b.2 = d;
+                        }
+                    }
+                }
+                best
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let refits: Vec<(usize, Vec<Option<RigidTransform>>)> = parts
         .par_iter()
         .filter_map(|&part| {
-            let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == part).collect();
+            let vertices = &members[part];
             if vertices.len() < MIN_SIDE {
                 return None;
             }
-            let old: Vec<RigidTransform> = motion.iter().map(|m| m[part]).collect();
-            let new = scene.fit(prob, &vertices, &old);
-            let (c_old, c_new) = (
-                scene.costs(prob, &vertices, &old),
-                scene.costs(prob, &vertices, &new),
-            );
-            let better = new
-                .iter()
-                .zip(c_old.iter().zip(&c_new))
-                .map(|(t, (a, b))| (b.iter().sum::<Real>() < a.iter().sum::<Real>()).then_some(*t))
-                .collect();
-            Some((part, better))
+            let of = |q: usize| -> Vec<RigidTransform> { frozen.iter().map(|m| m[q]).collect() };
+            let old = of(part);
+            let total = |m: &[RigidTransform]| -> Vec<Real> {
+                let c: Vec<Real> = scene
+                    .costs(prob, vertices, m)
+                    .iter()
+                    .map(|f| f.iter().sum())
+                    .collect();
+                if !cover {
+                    return c;
+                }
+                c.into_iter()
+                    .enumerate()
+                    .map(|(f, c)| {
+                        let targets = &scene.frames[f];
+                        if targets.points.is_empty() {
+                            return c;
+                        }
+                        let moved: Vec<Vec3> =
+                            vertices.iter().map(|&v| m[f].apply(&prob.x[v])).collect();
+                        let t = Targets::new(&moved);
+                        let uncovered: Real = targets
+                            .points
+                            .iter()
+                            .zip(&nearest[f])
+                            .map(|(o, &(d1, q1, d2))| {
+                                let other = if q1 == part { d2 } else { d1 };
+                                let d = t
+                                    .tree
+                                    .nearest_one::<SquaredEuclidean>(&as_array(o))
+                                    .distance;
+                                other.min(d)
+                            })
+                            .sum();
+                        c + uncovered
+                    })
+                    .collect()
+            };
+            let mut best: Vec<(Real, Option<RigidTransform>)> =
+                total(&old).into_iter().map(|c| (c, None)).collect();
+            for parent in std::iter::once(part).chain(adjacent[part].iter().copied()) {
+                let new = scene.fit(prob, vertices, &of(parent));
+                for ((b, t), c) in best.iter_mut().zip(&new).zip(total(&new)) {
+                    if c < b.0 {
+                        *b = (c, Some(*t));
+                    }
+                }
+            }
+            Some((part, best.into_iter().map(|b| b.1).collect()))
         })
         .collect();
     for (part, better) in refits {
@@ -241,6 +332,30 @@ pub(crate) fn refit_parts(
             }
         }
     }
+}
+
+/// For each part, the other active parts that its vertices touch along the surface, in
+/// order (none without the surface graph).
+fn touching_parts(prob: &Problem, labels: &[usize], retired: &[bool]) -> Vec<Vec<usize>> {
+    let n = prob.x.len();
+    let mut touching: Vec<Vec<usize>> = vec![Vec::new(); prob.k];
+    if prob.offsets.len() != n + 1 {
+        return touching;
+    }
+    for v in 0..n {
+        let range = prob.offsets[v] as usize..prob.offsets[v + 1] as usize;
+        for &u in &prob.neighbours[range] {
+            let (a, b) = (labels[v], labels[u as usize]);
+            if a != b && !retired[b] {
+                touching[a].push(b);
+            }
+        }
+    }
+    for t in &mut touching {
+        t.sort_unstable();
+        t.dedup();
+    }
+    touching
 }
 
 /// A split over the whole history.

@@ -186,6 +186,26 @@ pub struct SolverParams {
     /// against 0.56 %; on the Fox, more parts, each tracked over the whole clip (Fox Run
     /// with `auto`, seed 1: mean 2.1 % against 2.7 %).
     pub history_refit: bool,
+    /// With `history_refit`, each refit of a part's motion over the history also starts
+    /// from the motion of every part that touches it along the surface (the part's offset
+    /// to it in the frame before kept), and a frame's motion is judged by its vertices'
+    /// cost plus the observations it leaves unexplained: each observation's squared
+    /// distance (clipped) to the nearest vertex of any part as moved, so a motion that
+    /// sits on points another part already explains, or leaves its own, pays for them. The
+    /// cost of the vertices alone is blind to where on the observed surface a part lands:
+    /// refits from the neighbours' motions without the second term made Fox *Run* fail at
+    /// every seed (worst frame 6.7 / 9.7 / 6.0 %), and the second term alone lowered the
+    /// dancer's ARI (seed 3, K=13: 0.84 against 0.92). Without the surface graph (history
+    /// refit off) there are no neighbours. Default `false`; on with `"clusters": "auto"`.
+    /// Measured with `auto` (W=2, seeds 1–3), mean soft error: Fox *Run* 1.87 / 4.86 /
+    /// 1.18 % against 2.08 / 4.98 / 2.09 %, Fox *Walk* 1.33 / 1.06 / 1.56 % against 1.57 /
+    /// 2.36 / 1.63 %, CesiumMan 0.91 / 1.29 / 0.99 % against 0.92 / 1.61 / 3.34 % (seed 3
+    /// no longer fails), the dancer 0.34 / 0.85 / 0.56 % with 14 / 16 / 16 parts against
+    /// 1.03 / 1.16 / 1.11 % with 16 / 17 / 18; RobotExpressive *Running* 1.63 / 1.29 /
+    /// 1.48 % against 1.60 / 1.35 / 1.32 %, its worst frame 3.4–3.6 % against 2.2–3.3 %.
+    /// At the dancer's true count (K=13, `history_refit`) seed 3's worst frame rises from
+    /// 2.03 % to 3.25 %.
+    pub coverage_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample
     /// spacing from the nearest observations (in the median), starts from a trimmed-ICP
@@ -235,6 +255,7 @@ impl Default for SolverParams {
             learn_parts: false,
             initial_parts: 0,
             history_refit: false,
+            coverage_refit: false,
             registered_start: false,
         }
     }
@@ -248,7 +269,7 @@ pub const AUTO_INITIAL_PARTS: usize = 6;
 
 /// Switched on by `"clusters": "auto"` unless given: what tracks real models (Fox,
 /// RobotExpressive, CesiumMan) better when the parts are learnt.
-pub const AUTO_ON: [&str; 2] = ["registered_start", "history_refit"];
+pub const AUTO_ON: [&str; 3] = ["registered_start", "history_refit", "coverage_refit"];
 
 /// Rewrites `"clusters": "auto"` in a JSON object of parameters as `"learn_parts": true`
 /// with `"clusters": bound` (normally [`AUTO_CLUSTERS`]) and, unless given,
@@ -565,7 +586,7 @@ mod tests {
         let p: SolverParams = serde_json::from_value(v).unwrap();
         assert_eq!((p.clusters, p.learn_parts, p.seed), (24, true, 3));
         assert_eq!(p.initial_parts, AUTO_INITIAL_PARTS);
-        assert!(p.registered_start && p.history_refit);
+        assert!(p.registered_start && p.history_refit && p.coverage_refit);
         // What is given stays.
         let mut v =
             serde_json::json!({"clusters": "auto", "initial_parts": 2, "history_refit": false});
@@ -573,7 +594,8 @@ mod tests {
         assert_eq!(
             v,
             serde_json::json!({"clusters": 4, "learn_parts": true, "initial_parts": 2,
-                               "registered_start": true, "history_refit": false})
+                               "registered_start": true, "history_refit": false,
+                               "coverage_refit": true})
         );
         // A count, another word, or no object are left to deserialisation.
         for mut v in [

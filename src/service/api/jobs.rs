@@ -78,8 +78,8 @@ impl JobStatus {
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ParamsDoc {
-    /// Parts K (default 10), or `"auto"`: `learn_parts` (with `registered_start` and
-    /// `history_refit`) with an upper bound of 24 parts
+    /// Parts K (default 10), or `"auto"`: `learn_parts` (with `registered_start`,
+    /// `history_refit` and `coverage_refit`) with an upper bound of 24 parts
     /// (or the server's `max_clusters`, or the vertex count, if lower) and 6 in use at the
     /// start (`initial_parts`); the job's `params` show what it became, the result marks
     /// the parts learnt as active.
@@ -176,6 +176,11 @@ pub struct ParamsDoc {
     /// from its largest to the touching part that carries them best (default false; true
     /// with `"clusters": "auto"`).
     history_refit: Option<bool>,
+    /// With `history_refit`: each refit of a part's motion also starts from the motions of
+    /// the parts that touch it along the surface, and a motion is judged by its vertices'
+    /// cost plus the observations it leaves unexplained (default false; true with
+    /// `"clusters": "auto"`).
+    coverage_refit: Option<bool>,
     /// Register each part's start on a new frame's points when it is off them, for fast
     /// motion (default false; true with `"clusters": "auto"`).
     registered_start: Option<bool>,
