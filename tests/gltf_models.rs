@@ -173,9 +173,9 @@ fn cesium_man_walk_is_tracked_against_its_posed_truth() {
 /// `"clusters": "auto"` (solver seed 3) is tracked within the bounds, and
 /// `coverage_refit`, which `auto` turns on, is what brings it there. Measured: soft error
 /// mean 1.50 %, max 3.73 %; without the coverage refit mean 2.22 %, max 2.91 %. (The same
-/// clip through `synth gltf` files and `run`, whose mesh and points pass through `f32`,
-/// gives 1.18 % / 1.94 % and 2.09 % / 3.64 %: on real models the result moves with such
-/// small differences.)
+/// clip through `synth gltf` files and `run`, whose mesh passes through the glb's 32-bit
+/// floats, gives 1.18 % / 1.94 % and 2.09 % / 3.64 %: on real models the result moves
+/// with differences that small.)
 #[test]
 fn fox_run_is_tracked_with_auto_and_the_coverage_refit_brings_it_within_bounds() {
     use rigidity::evaluation::evaluate;
