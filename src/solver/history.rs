@@ -223,14 +223,14 @@ pub(crate) fn refit_parts(
 ) {
     let parts: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
     let cover = prob.params.coverage_refit;
-    let adjacent = if cover {
-        touching_parts(prob, labels, &model.retired)
-    } else {
-        vec![Vec::new(); prob.k]
+    let adjacent = match Surface::of(prob).filter(|_| cover) {
+        Some(graph) => touching_parts(&graph, labels, &model.retired),
+        None => vec![Vec::new(); prob.k],
     };
-    let members: Vec<Vec<usize>> = (0..prob.k)
-        .map(|q| (0..prob.x.len()).filter(|v| labels[*v] == q).collect())
-        .collect();
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); prob.k];
+    for (v, &l) in labels.iter().enumerate() {
+        members[l].push(v);
+    }
     let frozen: Vec<Vec<RigidTransform>> = motion.iter().map(|m| m.to_vec()).collect();
     // Per frame and observation, as the parts are: the squared distance (clipped) to the
     // nearest part's vertices, that part, and the distance to the second nearest part's.
@@ -334,18 +334,12 @@ pub(crate) fn refit_parts(
     }
 }
 
-/// For each part, the other active parts that its vertices touch along the surface, in
-/// order (none without the surface graph).
-fn touching_parts(prob: &Problem, labels: &[usize], retired: &[bool]) -> Vec<Vec<usize>> {
-    let n = prob.x.len();
-    let mut touching: Vec<Vec<usize>> = vec![Vec::new(); prob.k];
-    if prob.offsets.len() != n + 1 {
-        return touching;
-    }
-    for v in 0..n {
-        let range = prob.offsets[v] as usize..prob.offsets[v + 1] as usize;
-        for &u in &prob.neighbours[range] {
-            let (a, b) = (labels[v], labels[u as usize]);
+/// For each of the `retired.len()` parts, the other active parts that its vertices touch
+/// along the surface, in order.
+fn touching_parts(graph: &Surface, labels: &[usize], retired: &[bool]) -> Vec<Vec<usize>> {
+    let mut touching: Vec<Vec<usize>> = vec![Vec::new(); retired.len()];
+    for (v, &a) in labels.iter().enumerate() {
+        for b in graph.around(v).map(|u| labels[u]) {
             if a != b && !retired[b] {
                 touching[a].push(b);
             }
@@ -945,10 +939,10 @@ pub(crate) fn settle_ambiguous(
     cross: &CrossCosts,
     limit: Real,
 ) -> Vec<(usize, usize)> {
-    let n = prob.x.len();
-    if prob.offsets.len() != n + 1 {
+    let Some(graph) = Surface::of(prob) else {
         return Vec::new();
-    }
+    };
+    let n = prob.x.len();
     let frames = cross.by_label.len() as Real;
     let bound = AMBIGUOUS_EXCESS * scene.evidence_scale2(limit) * frames;
     let candidates: Vec<Vec<usize>> = (0..n)
@@ -963,11 +957,6 @@ pub(crate) fn settle_ambiguous(
                 .collect()
         })
         .collect();
-    let graph = Surface {
-        x: prob.x,
-        offsets: &prob.offsets,
-        neighbours: &prob.neighbours,
-    };
     nearest_anchor(&graph, labels, &candidates, prob.k)
 }
 
@@ -986,14 +975,8 @@ pub(crate) fn settle_strays(
     labels: &[usize],
     cross: &CrossCosts,
 ) -> Vec<(usize, usize)> {
-    let n = prob.x.len();
-    if prob.offsets.len() != n + 1 {
+    let Some(graph) = Surface::of(prob) else {
         return Vec::new();
-    }
-    let graph = Surface {
-        x: prob.x,
-        offsets: &prob.offsets,
-        neighbours: &prob.neighbours,
     };
     let index: Vec<Option<usize>> = (0..prob.k)
         .map(|part| cross.parts.iter().position(|p| *p == part))
@@ -1040,9 +1023,7 @@ fn stray_pieces(graph: &Surface, labels: &[usize], k: usize) -> Vec<(Vec<usize>,
         while next < piece.len() {
             let v = piece[next];
             next += 1;
-            let range = graph.offsets[v] as usize..graph.offsets[v + 1] as usize;
-            for &u in &graph.neighbours[range] {
-                let u = u as usize;
+            for u in graph.around(v) {
                 if labels[u] == labels[start] && piece_of[u] == usize::MAX {
                     piece_of[u] = id;
                     piece.push(u);
@@ -1068,11 +1049,7 @@ fn stray_pieces(graph: &Surface, labels: &[usize], k: usize) -> Vec<(Vec<usize>,
             let own = labels[piece[0]];
             let mut touching: Vec<usize> = piece
                 .iter()
-                .flat_map(|&v| {
-                    graph.neighbours[graph.offsets[v] as usize..graph.offsets[v + 1] as usize]
-                        .iter()
-                        .map(|u| labels[*u as usize])
-                })
+                .flat_map(|&v| graph.around(v).map(|u| labels[u]))
                 .filter(|l| *l != own)
                 .collect();
             touching.sort_unstable();
@@ -1088,6 +1065,24 @@ struct Surface<'a> {
     x: &'a [Vec3],
     offsets: &'a [u32],
     neighbours: &'a [u32],
+}
+
+impl<'a> Surface<'a> {
+    /// The problem's graph, if it was built (the smoothness term or the history refit on).
+    fn of(prob: &'a Problem) -> Option<Self> {
+        (prob.offsets.len() == prob.x.len() + 1).then_some(Self {
+            x: prob.x,
+            offsets: &prob.offsets,
+            neighbours: &prob.neighbours,
+        })
+    }
+
+    /// The vertices next to `v`.
+    fn around(&self, v: usize) -> impl Iterator<Item = usize> + '_ {
+        self.neighbours[self.offsets[v] as usize..self.offsets[v + 1] as usize]
+            .iter()
+            .map(|u| *u as usize)
+    }
 }
 
 /// For every vertex with several `candidates` (parts) that no anchor of its label
@@ -1123,9 +1118,7 @@ fn nearest_anchor(
                 if dv > d[v] {
                     continue;
                 }
-                let range = graph.offsets[v] as usize..graph.offsets[v + 1] as usize;
-                for &u in &graph.neighbours[range] {
-                    let u = u as usize;
+                for u in graph.around(v) {
                     let du = dv + (graph.x[u] - graph.x[v]).norm();
                     if has(u, part) && du < d[u] {
                         d[u] = du;
@@ -1155,32 +1148,48 @@ mod tests {
     use super::*;
 
     /// A path of ten vertices a unit apart, and a separate edge (vertices 10, 11).
-    fn path_and_edge() -> (Vec<Vec3>, Vec<u32>, Vec<u32>) {
-        let x: Vec<Vec3> = (0..12).map(|i| Vec3::new(i as Real, 0.0, 0.0)).collect();
-        let mut offsets = vec![0];
-        let mut neighbours = Vec::new();
-        for v in 0..12u32 {
-            let around: &[u32] = match v {
-                0 => &[1],
-                9 => &[8],
-                10 => &[11],
-                11 => &[10],
-                _ => &[v - 1, v + 1],
-            };
-            neighbours.extend_from_slice(around);
-            offsets.push(neighbours.len() as u32);
+    struct PathAndEdge {
+        x: Vec<Vec3>,
+        offsets: Vec<u32>,
+        neighbours: Vec<u32>,
+    }
+
+    impl PathAndEdge {
+        fn new() -> Self {
+            let x: Vec<Vec3> = (0..12).map(|i| Vec3::new(i as Real, 0.0, 0.0)).collect();
+            let mut offsets = vec![0];
+            let mut neighbours = Vec::new();
+            for v in 0..12u32 {
+                let around: &[u32] = match v {
+                    0 => &[1],
+                    9 => &[8],
+                    10 => &[11],
+                    11 => &[10],
+                    _ => &[v - 1, v + 1],
+                };
+                neighbours.extend_from_slice(around);
+                offsets.push(neighbours.len() as u32);
+            }
+            Self {
+                x,
+                offsets,
+                neighbours,
+            }
         }
-        (x, offsets, neighbours)
+
+        fn graph(&self) -> Surface<'_> {
+            Surface {
+                x: &self.x,
+                offsets: &self.offsets,
+                neighbours: &self.neighbours,
+            }
+        }
     }
 
     #[test]
     fn ambiguous_vertices_cut_off_from_their_part_go_to_the_part_that_reaches_them() {
-        let (x, offsets, neighbours) = path_and_edge();
-        let graph = Surface {
-            x: &x,
-            offsets: &offsets,
-            neighbours: &neighbours,
-        };
+        let fixture = PathAndEdge::new();
+        let graph = fixture.graph();
         // Only part 0 carries 0–2 and 5, only part 1 carries 7–9; either carries 3, 4, 6
         // and the edge.
         let candidates: Vec<Vec<usize>> = (0..12)
@@ -1207,12 +1216,8 @@ mod tests {
 
     #[test]
     fn pieces_cut_off_from_their_part_are_strays_unless_they_touch_no_other_part() {
-        let (x, offsets, neighbours) = path_and_edge();
-        let graph = Surface {
-            x: &x,
-            offsets: &offsets,
-            neighbours: &neighbours,
-        };
+        let fixture = PathAndEdge::new();
+        let graph = fixture.graph();
         // Part 0: 0–2 (its largest piece) and 4–5; part 1: 3, 6–9 (its largest) and the
         // edge, which touches no other part.
         let labels = vec![0, 0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1];

@@ -874,9 +874,8 @@ fn history_refit(
 const SETTLE_MARGIN: Real = 2.0;
 
 /// Moves each vertex that [`settle_ambiguous`] gives another part there, then each that
-/// [`settle_strays`] gives another part on the labels that result, through its motion
-/// evidence: the new part gets the log ratio of β between the old part and it, and
-/// [`SETTLE_MARGIN`] more.
+/// [`settle_strays`] gives another part on the labels that result
+/// ([`move_through_evidence`]).
 fn settle(
     prob: &Problem,
     model: &mut Model,
@@ -884,17 +883,25 @@ fn settle(
     cross: &CrossCosts,
     limit: Real,
 ) {
+    move_through_evidence(prob, model, |labels| {
+        settle_ambiguous(prob, labels, scene, cross, limit)
+    });
+    // On the labels the settling left.
+    move_through_evidence(prob, model, |labels| settle_strays(prob, labels, cross));
+}
+
+/// Gives each vertex the part `plan` (on the current labels, argmax β) moves it to,
+/// through its motion evidence: the log ratio of β between its part and the new one, and
+/// [`SETTLE_MARGIN`] more.
+fn move_through_evidence(
+    prob: &Problem,
+    model: &mut Model,
+    plan: impl FnOnce(&[usize]) -> Vec<(usize, usize)>,
+) {
     let k = prob.k;
     let spatial = Spatial::compute(prob, model);
     let labels: Vec<usize> = spatial.beta.chunks(k).map(argmax).collect();
-    for (v, part) in settle_ambiguous(prob, &labels, scene, cross, limit) {
-        let row = spatial.beta_row(v, k);
-        let gap = row[labels[v]].ln() - row[part].max(Real::MIN_POSITIVE).ln();
-        model.evidence[v * k + part] += gap + SETTLE_MARGIN;
-    }
-    let spatial = Spatial::compute(prob, model);
-    let labels: Vec<usize> = spatial.beta.chunks(k).map(argmax).collect();
-    for (v, part) in settle_strays(prob, &labels, cross) {
+    for (v, part) in plan(&labels) {
         let row = spatial.beta_row(v, k);
         let gap = row[labels[v]].ln() - row[part].max(Real::MIN_POSITIVE).ln();
         model.evidence[v * k + part] += gap + SETTLE_MARGIN;
