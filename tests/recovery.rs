@@ -289,3 +289,33 @@ fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
         assert_every_frame(&eval, None, 0.005);
     }
 }
+
+// `"clusters": "auto"` on the dancer (13 parts) from its upper bound of 24, 6 in use at the
+// start. At seed 2 the history refit's splits and relabelling left 16 parts: two of them
+// straddled the elbows (28 and 42 vertices, each side carried by its neighbour's motion)
+// and the left forearm was in three. The parts whose vertices the touching parts' motions
+// carry within the noise are dissolved into them (issue 6): 14 parts (ARI 0.972, worst
+// soft 1.74 %; without dissolving 16 parts, ARI 0.968, worst 3.05 %).
+#[test]
+fn dancer_learns_its_count_within_one_with_auto() {
+    let seq = dancer(&SynthOptions {
+        seed: 2,
+        points_per_frame: Some(1000),
+        ..SynthOptions::default()
+    });
+    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": 2});
+    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
+    let params: SolverParams = serde_json::from_value(auto).unwrap();
+    let out = solve(&seq.mesh, &seq.frames, &params, &mut Silent).expect("solves");
+    let active = out
+        .parts
+        .iter()
+        .filter(|p| p.status == PartStatus::Active)
+        .count();
+    let eval = evaluate(&seq, &out);
+    println!("{}", eval.table());
+    assert!((12..=14).contains(&active), "{active} parts");
+    assert_eq!(eval.first_failure(), None);
+    assert_every_frame(&eval, None, 0.03);
+    assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
+}

@@ -9,7 +9,9 @@
 //! surface from the vertices its part clearly carries, goes to the part that reaches it
 //! ([`settle_ambiguous`]), and each piece of a part cut off along the surface from the
 //! part's largest piece goes, vertex by vertex, to the touching part that carries it
-//! best ([`settle_strays`]), before a last refit. With `coverage_refit` the refits also
+//! best ([`settle_strays`]); when the count is learnt, a part whose vertices the touching
+//! parts' motions carry, each vertex by its best, within the noise is dissolved into them
+//! ([`plan_dissolve`]); then a last refit. With `coverage_refit` the refits also
 //! start from the touching parts' motions and count the observations a motion leaves
 //! unexplained ([`refit_parts`]).
 //!
@@ -1005,6 +1007,154 @@ pub(crate) fn settle_strays(
     moves
 }
 
+/// A part to dissolve ([`plan_dissolve`]).
+pub(crate) struct Dissolve {
+    /// The part that goes.
+    pub part: usize,
+    /// Each of its vertices with the touching part that takes it.
+    pub moves: Vec<(usize, usize)>,
+    /// The part that takes most of them (of equal counts the lower).
+    pub into: usize,
+}
+
+/// The part whose vertices the parts touching it along the surface carry, each vertex by
+/// whichever of them carries it best over the history, within the bound a split's weak
+/// side must pass ([`HistoryScene::weak_excess`] × `limit²`, over the worst run of frames),
+/// or that has fewer vertices than a split's side may have: of those, the one with the
+/// least excess relative to its bound, with the touching part that takes each of its
+/// vertices ([`taker`]: the motions decide where they differ, the surface where they do
+/// not). [`plan_absorb`] asks the same of one part's motion for all of a part's vertices,
+/// before the splits; after them and the relabel, a part may be left straddling a joint
+/// with each side carried by its own neighbour (the dancer at seed 2: 28 and 42 vertices
+/// across the elbows, 0.15 and 0.23 of the bound), or hold a piece of a part that the
+/// rest of it carries (a foot in two halves, 0.70 of the bound, seed 1). A part that
+/// touches no other part stays. `labels`: each vertex's part; `motion[f][k]`: part k's
+/// transform in final frame f. Needs the surface graph.
+pub(crate) fn plan_dissolve(
+    prob: &Problem,
+    model: &Model,
+    labels: &[usize],
+    scene: &HistoryScene,
+    motion: &[Vec<RigidTransform>],
+    limit: Real,
+) -> Option<Dissolve> {
+    let graph = Surface::of(prob)?;
+    let touching = touching_parts(&graph, labels, &model.retired);
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); prob.k];
+    for (v, &l) in labels.iter().enumerate() {
+        members[l].push(v);
+    }
+    let of = |q: usize| -> Vec<RigidTransform> { motion.iter().map(|m| m[q]).collect() };
+    let min_side = MIN_SIDE.max((2.0 * TINY_PART * prob.x.len() as Real).ceil() as usize);
+    let ambiguous = AMBIGUOUS_EXCESS * scene.evidence_scale2(limit) * motion.len() as Real;
+    let candidates: Vec<usize> = (0..prob.k)
+        .filter(|j| !model.retired[*j] && !members[*j].is_empty() && !touching[*j].is_empty())
+        .collect();
+    let plans: Vec<(Real, Dissolve)> = candidates
+        .par_iter()
+        .filter_map(|&part| {
+            let vertices = &members[part];
+            let own = scene.costs(prob, vertices, &of(part));
+            let others: Vec<Vec<Vec<Real>>> = touching[part]
+                .iter()
+                .map(|&q| scene.costs(prob, vertices, &of(q)))
+                .collect();
+            let total = |costs: &[Vec<Real>], i: usize| costs.iter().map(|f| f[i]).sum::<Real>();
+            let reach: Vec<Vec<Real>> = touching[part]
+                .iter()
+                .map(|&q| graph.distances(|v| labels[v] == q, |u| labels[u] == part))
+                .collect();
+            let pick: Vec<usize> = vertices
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| {
+                    let reach: Vec<Real> = reach.iter().map(|d| d[v]).collect();
+                    let totals: Vec<Real> = others.iter().map(|c| total(c, i)).collect();
+                    taker(&reach, &totals, ambiguous, |q| {
+                        members[touching[part][q]]
+                            .iter()
+                            .map(|&u| (prob.x[u] - prob.x[v]).norm())
+                            .fold(Real::INFINITY, Real::min)
+                    })
+                })
+                .collect();
+            // Whether the part's motion is needed: each vertex under the touching part whose
+            // motion carries it best.
+            let best: Vec<usize> = (0..vertices.len())
+                .map(|i| {
+                    (0..others.len())
+                        .map(|q| (total(&others[q], i), q))
+                        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+                        .expect("a touching part")
+                        .1
+                })
+                .collect();
+            let excess: Vec<Real> = (0..own.len())
+                .map(|f| {
+                    best.iter()
+                        .enumerate()
+                        .map(|(i, &q)| others[q][f][i] - own[f][i])
+                        .sum()
+                })
+                .collect();
+            let bound = scene.weak_excess(vertices.len(), prob.x.len()) * limit * limit;
+            let ratio = worst_run(&excess, vertices.len()) / bound;
+            if ratio > 1.0 && vertices.len() >= min_side {
+                return None;
+            }
+            let mut taken = vec![0usize; others.len()];
+            for &q in &pick {
+                taken[q] += 1;
+            }
+            let most = (0..taken.len())
+                .max_by(|a, b| taken[*a].cmp(&taken[*b]).then(b.cmp(a)))
+                .expect("a touching part");
+            let moves = vertices
+                .iter()
+                .zip(&pick)
+                .map(|(&v, &q)| (v, touching[part][q]))
+                .collect();
+            Some((
+                ratio,
+                Dissolve {
+                    part,
+                    moves,
+                    into: touching[part][most],
+                },
+            ))
+        })
+        .collect();
+    plans
+        .into_iter()
+        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.part.cmp(&b.1.part)))
+        .map(|(_, plan)| plan)
+}
+
+/// Which of the parts touching a dissolved part takes one of its vertices (an index into
+/// them), given each one's distance to it along the surface through the dissolved part
+/// (`reach`, infinite where that does not reach it) and its summed history cost under each
+/// one's motion (`totals`): of those that reach it (all of them where none does: a piece
+/// of the mesh of its own), those that carry it within `ambiguous` of the best of them,
+/// and of those the nearest, along the surface or, where none reaches it, by `apart` (the
+/// distance to the part's nearest vertex); of equal distances the first. Near a joint both
+/// motions carry a vertex about equally and the sampling decides the cost; and the cost is
+/// blind to where on the observed surface a motion puts a vertex: by cost alone, twelve
+/// vertices of the RobotExpressive's right leg and foot went to the body, whose motion
+/// carried six of them 3 % less far than the leg's, across a piece of the dissolved part
+/// that the body does not reach (*Running*, seed 1: mean soft error 2.00 % against 1.58 %).
+fn taker(reach: &[Real], totals: &[Real], ambiguous: Real, apart: impl Fn(usize) -> Real) -> usize {
+    let reached = reach.iter().any(|d| d.is_finite());
+    let options = || (0..totals.len()).filter(|q| !reached || reach[*q].is_finite());
+    let best = options().map(|q| totals[q]).fold(Real::INFINITY, Real::min);
+    let distance = |q: usize| if reached { reach[q] } else { apart(q) };
+    options()
+        .filter(|q| totals[*q] - best <= ambiguous)
+        .map(|q| (distance(q), q))
+        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+        .expect("the best option is within its own margin")
+        .1
+}
+
 /// Each part's connected pieces along the surface (through vertices of the part) but its
 /// largest (of equal sizes, the one with the lowest vertex), each with the other parts
 /// that it touches, in order; pieces that touch no other part are left out.
@@ -1083,6 +1233,40 @@ impl<'a> Surface<'a> {
             .iter()
             .map(|u| *u as usize)
     }
+
+    /// Each vertex's distance along the surface (edge lengths summed) from the nearest
+    /// `source` vertex, by paths that enter only vertices that may be passed `through`;
+    /// infinite where none reaches.
+    fn distances(
+        &self,
+        source: impl Fn(usize) -> bool,
+        through: impl Fn(usize) -> bool,
+    ) -> Vec<Real> {
+        use std::cmp::Reverse;
+        use std::collections::BinaryHeap;
+        let n = self.x.len();
+        let mut d = vec![Real::INFINITY; n];
+        let mut heap = BinaryHeap::new();
+        for v in (0..n).filter(|v| source(*v)) {
+            d[v] = 0.0;
+            heap.push(Reverse((0u64, v)));
+        }
+        // Distances are non-negative, so their bit patterns order as they do.
+        while let Some(Reverse((bits, v))) = heap.pop() {
+            let dv = Real::from_bits(bits);
+            if dv > d[v] {
+                continue;
+            }
+            for u in self.around(v) {
+                let du = dv + (self.x[u] - self.x[v]).norm();
+                if du < d[u] && through(u) {
+                    d[u] = du;
+                    heap.push(Reverse((du.to_bits(), u)));
+                }
+            }
+        }
+        d
+    }
 }
 
 /// For every vertex with several `candidates` (parts) that no anchor of its label
@@ -1097,36 +1281,14 @@ fn nearest_anchor(
     candidates: &[Vec<usize>],
     k: usize,
 ) -> Vec<(usize, usize)> {
-    use std::cmp::Reverse;
-    use std::collections::BinaryHeap;
     let n = labels.len();
-    let has = |v: usize, part: usize| candidates[v].contains(&part);
     let dist: Vec<Vec<Real>> = (0..k)
         .into_par_iter()
         .map(|part| {
-            let mut d = vec![Real::INFINITY; n];
-            let mut heap = BinaryHeap::new();
-            for v in 0..n {
-                if labels[v] == part && candidates[v] == [part] {
-                    d[v] = 0.0;
-                    heap.push(Reverse((0u64, v)));
-                }
-            }
-            // Distances are non-negative, so their bit patterns order as they do.
-            while let Some(Reverse((bits, v))) = heap.pop() {
-                let dv = Real::from_bits(bits);
-                if dv > d[v] {
-                    continue;
-                }
-                for u in graph.around(v) {
-                    let du = dv + (graph.x[u] - graph.x[v]).norm();
-                    if has(u, part) && du < d[u] {
-                        d[u] = du;
-                        heap.push(Reverse((du.to_bits(), u)));
-                    }
-                }
-            }
-            d
+            graph.distances(
+                |v| labels[v] == part && candidates[v] == [part],
+                |u| candidates[u].contains(&part),
+            )
         })
         .collect();
     (0..n)
@@ -1184,6 +1346,35 @@ mod tests {
                 neighbours: &self.neighbours,
             }
         }
+    }
+
+    #[test]
+    fn surface_distances_pass_only_where_allowed() {
+        let fixture = PathAndEdge::new();
+        let graph = fixture.graph();
+        let d = graph.distances(|v| v == 0, |u| u != 5);
+        assert_eq!(&d[..5], &[0.0, 1.0, 2.0, 3.0, 4.0]);
+        assert!(d[5..].iter().all(|d| d.is_infinite()), "{d:?}");
+        let d = graph.distances(|v| v == 0 || v == 9, |_| true);
+        assert_eq!(d[4], 4.0);
+        assert_eq!(d[6], 3.0);
+        assert!(d[10].is_infinite() && d[11].is_infinite());
+    }
+
+    #[test]
+    fn a_dissolved_vertex_goes_to_the_nearest_part_that_carries_it_about_as_well() {
+        const FAR: Real = Real::INFINITY;
+        let unused = |_: usize| -> Real { panic!("the surface reaches the vertex") };
+        // Only a part that reaches it along the surface may take it, however well another
+        // part's motion carries it.
+        assert_eq!(taker(&[FAR, 2.0], &[0.0, 5.0], 1.0, unused), 1);
+        // Of the parts about as good, the nearest; a clearly better one wins.
+        assert_eq!(taker(&[3.0, 1.0], &[0.0, 0.5], 1.0, unused), 1);
+        assert_eq!(taker(&[3.0, 1.0], &[0.0, 2.0], 1.0, unused), 0);
+        assert_eq!(taker(&[1.0, 1.0], &[0.5, 0.0], 1.0, unused), 0);
+        // Where none reaches it, every part is an option and nearness is by `apart`.
+        let apart = |q: usize| [4.0, 1.0, 0.5][q];
+        assert_eq!(taker(&[FAR, FAR, FAR], &[0.0, 0.5, 3.0], 1.0, apart), 1);
     }
 
     #[test]

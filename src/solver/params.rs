@@ -155,6 +155,14 @@ pub struct SolverParams {
     /// (ARI 0.998, seed 1); the dancer from 26 with 16, 17, 18 of its 13 (ARI 0.80, 0.80,
     /// 0.81, above the fixed K = 13's 0.67, 0.82, 0.69; worst frame 2.3, 2.7, 6.8 %), from
     /// 24 with 6 at the start with 14, 19, 18 (ARI 0.84, 0.83, 0.81; 2.8, 4.8, 3.1 %).
+    /// With `history_refit`, after its relabelling, a part whose vertices the parts
+    /// touching it along the surface carry within the noise (each vertex under whichever
+    /// of their motions carries it best; the bound a split's weaker side must pass), or
+    /// that has fewer vertices than a split's side may have, is dissolved into them: each
+    /// vertex goes to the part that carries it clearly best of those that reach it along
+    /// the surface, or the nearest of those that carry it about as well. The dancer with
+    /// `"clusters": "auto"` ends with 13 / 14 / 14 parts (without dissolving 14 / 16 / 16),
+    /// ARI 0.980 / 0.972 / 0.971, worst frame 0.73 / 1.74 / 1.59 % (0.76 / 3.05 / 1.77 %).
     pub learn_parts: bool,
     /// Parts in use at the start (0: all `clusters`); the other slots are free for the
     /// split and birth moves. `"clusters": "auto"` starts from [`AUTO_INITIAL_PARTS`]:
@@ -204,7 +212,8 @@ pub struct SolverParams {
     /// 1.03 / 1.16 / 1.11 % with 16 / 17 / 18; RobotExpressive *Running* 1.63 / 1.29 /
     /// 1.48 % against 1.60 / 1.35 / 1.32 %, its worst frame 3.4–3.6 % against 2.2–3.3 %.
     /// At the dancer's true count (K=13, `history_refit`) seed 3's worst frame rises from
-    /// 2.03 % to 3.25 %.
+    /// 2.03 % to 3.25 %. (These figures were measured before `learn_parts` dissolved parts
+    /// in the history refit.)
     pub coverage_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample

@@ -13,8 +13,9 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
-    CrossCosts, HistoryScene, SplitCache, apply_history_split, plan_absorb, plan_history_split,
-    refit_parts, relabel_vertices, settle_ambiguous, settle_strays,
+    CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, plan_absorb,
+    plan_dissolve, plan_history_split, refit_parts, relabel_vertices, settle_ambiguous,
+    settle_strays,
 };
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
@@ -781,8 +782,10 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 /// that no motion tells apart and the surface cuts off from their part's vertices moved
 /// to the part that reaches them ([`settle_ambiguous`]), the pieces of a part cut off
 /// along the surface from its largest moved to the touching part that carries them best
-/// ([`settle_strays`]), and every part refitted. Each split and merge is an event of the
-/// last frame.
+/// ([`settle_strays`]), with `learn_parts` the parts whose vertices the touching parts'
+/// motions carry within the noise dissolved into them ([`plan_dissolve`]), and every
+/// part refitted. Each split, merge and dissolution (a merge into the part that takes
+/// most of its vertices) is an event of the last frame.
 fn history_refit(
     prob: &Problem,
     model: &mut Model,
@@ -866,7 +869,27 @@ fn history_refit(
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion);
     relabel_vertices(prob, model, &labels, &scene, &cross, &motion, limit);
     settle(prob, model, &scene, &cross, limit);
+    if prob.params.learn_parts {
+        while let Some(plan) =
+            plan_dissolve(prob, model, &labels_of(prob, model), &scene, &motion, limit)
+        {
+            dissolve(prob, model, &plan);
+            events.push(PartEvent {
+                frame: last_frame,
+                part: plan.part,
+                kind: PartEventKind::Merged { into: plan.into },
+            });
+        }
+    }
     refit(model, finalized);
+}
+
+/// Gives each of the dissolved part's vertices the part that `plan` moves it to, through
+/// its motion evidence as [`move_through_evidence`] does, and retires the part.
+fn dissolve(prob: &Problem, model: &mut Model, plan: &Dissolve) {
+    move_through_evidence(prob, model, |_| plan.moves.clone());
+    model.retired[plan.part] = true;
+    model.log_pi[plan.part] = Real::NEG_INFINITY;
 }
 
 /// How much more likely, in log, a vertex that [`settle_ambiguous`] or [`settle_strays`]
