@@ -1140,7 +1140,7 @@ pub(crate) fn plan_dissolve(
 /// motions carry a vertex about equally and the sampling decides the cost; and the cost is
 /// blind to where on the observed surface a motion puts a vertex: by cost alone, twelve
 /// vertices of the RobotExpressive's right leg and foot went to the body, whose motion
-/// carried six of them 3 % less far than the leg's, across a piece of the dissolved part
+/// carried six of them 2–3 % less far than the leg's, across a piece of the dissolved part
 /// that the body does not reach (*Running*, seed 1: mean soft error 2.00 % against 1.58 %).
 fn taker(reach: &[Real], totals: &[Real], ambiguous: Real, apart: impl Fn(usize) -> Real) -> usize {
     let reached = reach.iter().any(|d| d.is_finite());
