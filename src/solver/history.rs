@@ -1059,34 +1059,23 @@ pub(crate) fn plan_dissolve(
                 .iter()
                 .map(|&q| scene.costs(prob, vertices, &of(q)))
                 .collect();
-            let total = |costs: &[Vec<Real>], i: usize| costs.iter().map(|f| f[i]).sum::<Real>();
-            let reach: Vec<Vec<Real>> = touching[part]
-                .iter()
-                .map(|&q| graph.distances(|v| labels[v] == q, |u| labels[u] == part))
-                .collect();
-            let pick: Vec<usize> = vertices
-                .iter()
-                .enumerate()
-                .map(|(i, &v)| {
-                    let reach: Vec<Real> = reach.iter().map(|d| d[v]).collect();
-                    let totals: Vec<Real> = others.iter().map(|c| total(c, i)).collect();
-                    taker(&reach, &totals, ambiguous, |q| {
-                        members[touching[part][q]]
-                            .iter()
-                            .map(|&u| (prob.x[u] - prob.x[v]).norm())
-                            .fold(Real::INFINITY, Real::min)
-                    })
+            // `totals[i][q]`: vertex i's summed cost under the q-th touching part's motion.
+            let totals: Vec<Vec<Real>> = (0..vertices.len())
+                .map(|i| {
+                    others
+                        .iter()
+                        .map(|c| c.iter().map(|f| f[i]).sum())
+                        .collect()
                 })
                 .collect();
             // Whether the part's motion is needed: each vertex under the touching part whose
             // motion carries it best.
-            let best: Vec<usize> = (0..vertices.len())
-                .map(|i| {
-                    (0..others.len())
-                        .map(|q| (total(&others[q], i), q))
-                        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+            let best: Vec<usize> = totals
+                .iter()
+                .map(|t| {
+                    (0..t.len())
+                        .min_by(|a, b| t[*a].total_cmp(&t[*b]).then(a.cmp(b)))
                         .expect("a touching part")
-                        .1
                 })
                 .collect();
             let excess: Vec<Real> = (0..own.len())
@@ -1102,6 +1091,23 @@ pub(crate) fn plan_dissolve(
             if ratio > 1.0 && vertices.len() >= min_side {
                 return None;
             }
+            let reach: Vec<Vec<Real>> = touching[part]
+                .iter()
+                .map(|&q| graph.distances(|v| labels[v] == q, |u| labels[u] == part))
+                .collect();
+            let pick: Vec<usize> = vertices
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| {
+                    let reach: Vec<Real> = reach.iter().map(|d| d[v]).collect();
+                    taker(&reach, &totals[i], ambiguous, |q| {
+                        members[touching[part][q]]
+                            .iter()
+                            .map(|&u| (prob.x[u] - prob.x[v]).norm())
+                            .fold(Real::INFINITY, Real::min)
+                    })
+                })
+                .collect();
             let mut taken = vec![0usize; others.len()];
             for &q in &pick {
                 taken[q] += 1;
