@@ -4,7 +4,7 @@
 
 use rigidity::evaluation::{Evaluation, evaluate};
 use rigidity::solver::{
-    AUTO_CLUSTERS, PartEvent, PartEventKind, PartStatus, Silent, SolverParams,
+    AUTO_CLUSTERS, PartEvent, PartEventKind, PartStatus, Silent, SolverOutput, SolverParams,
     expand_auto_clusters, solve,
 };
 use rigidity::synth::{SynthOptions, SynthSequence, arm, cylinder, dancer};
@@ -35,6 +35,30 @@ fn assert_every_frame(eval: &Evaluation, max_hard: Option<f64>, max_soft: f64) {
             100.0 * f.soft
         );
     }
+}
+
+/// `"clusters": "auto"` at W=2 and `seed`, as the HTTP API expands it.
+fn auto_params(seed: u64) -> SolverParams {
+    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": seed});
+    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
+    serde_json::from_value(auto).unwrap()
+}
+
+/// The parts the solver ends with.
+fn active_parts(out: &SolverOutput) -> usize {
+    out.parts
+        .iter()
+        .filter(|p| p.status == PartStatus::Active)
+        .count()
+}
+
+/// The dancer's 200 frames at `seed`, 1000 points a frame.
+fn dancer_sequence(seed: u64) -> SynthSequence {
+    dancer(&SynthOptions {
+        seed,
+        points_per_frame: Some(1000),
+        ..SynthOptions::default()
+    })
 }
 
 fn cylinder_params(clusters: usize) -> SolverParams {
@@ -122,11 +146,7 @@ fn cylinder_with_k6_over_estimate_keeps_parts_inside_segments() {
 /// The dancer at seed `seed` with K = `clusters`, W = 2: no tracking failure over the 200
 /// frames and a worst soft error within `max_soft`; returns the part events.
 fn dancer_tracked_over_all_frames(clusters: usize, seed: u64, max_soft: f64) -> Vec<PartEvent> {
-    let seq = dancer(&SynthOptions {
-        seed,
-        points_per_frame: Some(1000),
-        ..SynthOptions::default()
-    });
+    let seq = dancer_sequence(seed);
     assert_eq!(seq.frames.len(), 200);
     let params = SolverParams {
         clusters,
@@ -181,11 +201,7 @@ fn dancer_k13_seed2_is_tracked_once_a_part_is_split() {
 // that reaches it along the surface (ARI 0.94, worst soft 1.26 %).
 #[test]
 fn dancer_k13_history_refit_gives_the_nodding_head_its_own_part() {
-    let seq = dancer(&SynthOptions {
-        seed: 1,
-        points_per_frame: Some(1000),
-        ..SynthOptions::default()
-    });
+    let seq = dancer_sequence(1);
     let params = SolverParams {
         clusters: 13,
         window: 2,
@@ -265,9 +281,7 @@ fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
         ..SynthOptions::default()
     });
     // Twice the true count, all in use from the start; and `"clusters": "auto"`.
-    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": 1});
-    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
-    let auto: SolverParams = serde_json::from_value(auto).unwrap();
+    let auto = auto_params(1);
     let twice = SolverParams {
         clusters: 6,
         window: 2,
@@ -277,12 +291,7 @@ fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
     };
     for params in [twice, auto] {
         let out = solve(&seq.mesh, &seq.frames, &params, &mut Silent).expect("solves");
-        let active = out
-            .parts
-            .iter()
-            .filter(|p| p.status == PartStatus::Active)
-            .count();
-        assert_eq!(active, 3, "{params:?}");
+        assert_eq!(active_parts(&out), 3, "{params:?}");
         let eval = evaluate(&seq, &out);
         println!("{}", eval.table());
         assert!(eval.ari >= 0.98, "ARI {}", eval.ari);
@@ -298,20 +307,10 @@ fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
 // soft 1.74 %; without dissolving 16 parts, ARI 0.968, worst 3.05 %).
 #[test]
 fn dancer_learns_its_count_within_one_with_auto() {
-    let seq = dancer(&SynthOptions {
-        seed: 2,
-        points_per_frame: Some(1000),
-        ..SynthOptions::default()
-    });
-    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": 2});
-    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
-    let params: SolverParams = serde_json::from_value(auto).unwrap();
+    let seq = dancer_sequence(2);
+    let params = auto_params(2);
     let out = solve(&seq.mesh, &seq.frames, &params, &mut Silent).expect("solves");
-    let active = out
-        .parts
-        .iter()
-        .filter(|p| p.status == PartStatus::Active)
-        .count();
+    let active = active_parts(&out);
     let eval = evaluate(&seq, &out);
     println!("{}", eval.table());
     assert!((12..=14).contains(&active), "{active} parts");

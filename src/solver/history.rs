@@ -72,6 +72,21 @@ const FIT_NOISE_POINTS: Real = 10.0;
 /// mesh (a small side fits its own motion to the samples: the dancer's foot in two).
 const MIN_SIDE: usize = 20;
 
+/// The fewest vertices a side of a split may have in a mesh of `vertices`: [`MIN_SIDE`],
+/// or twice [`TINY_PART`] of the mesh. A part left smaller is dissolved ([`plan_dissolve`]).
+fn min_side(vertices: usize) -> usize {
+    MIN_SIDE.max((2.0 * TINY_PART * vertices as Real).ceil() as usize)
+}
+
+/// Each of the `k` parts' vertices under `labels`, in order.
+fn members(labels: &[usize], k: usize) -> Vec<Vec<usize>> {
+    let mut members = vec![Vec::new(); k];
+    for (v, &l) in labels.iter().enumerate() {
+        members[l].push(v);
+    }
+    members
+}
+
 /// Every final frame's points, as the history refit reads them, their sample spacing and
 /// the distance clip.
 pub(crate) struct HistoryScene<'a> {
@@ -229,10 +244,7 @@ pub(crate) fn refit_parts(
         Some(graph) => touching_parts(&graph, labels, &model.retired),
         None => vec![Vec::new(); prob.k],
     };
-    let mut members: Vec<Vec<usize>> = vec![Vec::new(); prob.k];
-    for (v, &l) in labels.iter().enumerate() {
-        members[l].push(v);
-    }
+    let members = members(labels, prob.k);
     let frozen: Vec<Vec<RigidTransform>> = motion.iter().map(|m| m.to_vec()).collect();
     // Per frame and observation, as the parts are: the squared distance (clipped) to the
     // nearest part's vertices, that part, and the distance to the second nearest part's.
@@ -405,7 +417,7 @@ pub(crate) fn plan_history_split(
     limit: Real,
     cache: &mut SplitCache,
 ) -> Option<HistorySplit> {
-    let min_side = MIN_SIDE.max((2.0 * TINY_PART * prob.x.len() as Real).ceil() as usize);
+    let min_side = min_side(prob.x.len());
     let candidates: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
     cache.0.resize_with(prob.k, || None);
     let known = &cache.0;
@@ -1040,12 +1052,9 @@ pub(crate) fn plan_dissolve(
 ) -> Option<Dissolve> {
     let graph = Surface::of(prob)?;
     let touching = touching_parts(&graph, labels, &model.retired);
-    let mut members: Vec<Vec<usize>> = vec![Vec::new(); prob.k];
-    for (v, &l) in labels.iter().enumerate() {
-        members[l].push(v);
-    }
+    let members = members(labels, prob.k);
     let of = |q: usize| -> Vec<RigidTransform> { motion.iter().map(|m| m[q]).collect() };
-    let min_side = MIN_SIDE.max((2.0 * TINY_PART * prob.x.len() as Real).ceil() as usize);
+    let min_side = min_side(prob.x.len());
     let ambiguous = AMBIGUOUS_EXCESS * scene.evidence_scale2(limit) * motion.len() as Real;
     let candidates: Vec<usize> = (0..prob.k)
         .filter(|j| !model.retired[*j] && !members[*j].is_empty() && !touching[*j].is_empty())

@@ -470,8 +470,7 @@ pub(crate) fn merge(prob: &Problem, model: &mut Model, into: usize, from: usize)
         d[into * k + x] = d[into * k + x].max(d[from * k + x]);
         d[x * k + into] = d[x * k + into].max(d[x * k + from]);
     }
-    model.retired[from] = true;
-    model.log_pi[from] = Real::NEG_INFINITY;
+    model.retire(from);
 }
 
 /// Divides `parent`'s region between `parent`, which keeps the vertices of `keep`, and the

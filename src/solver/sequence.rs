@@ -873,12 +873,12 @@ fn history_refit(
         while let Some(plan) =
             plan_dissolve(prob, model, &labels_of(prob, model), &scene, &motion, limit)
         {
-            dissolve(prob, model, &plan);
             events.push(PartEvent {
                 frame: last_frame,
                 part: plan.part,
                 kind: PartEventKind::Merged { into: plan.into },
             });
+            dissolve(prob, model, plan);
         }
     }
     refit(model, finalized);
@@ -886,10 +886,9 @@ fn history_refit(
 
 /// Gives each of the dissolved part's vertices the part that `plan` moves it to, through
 /// its motion evidence as [`move_through_evidence`] does, and retires the part.
-fn dissolve(prob: &Problem, model: &mut Model, plan: &Dissolve) {
-    move_through_evidence(prob, model, |_| plan.moves.clone());
-    model.retired[plan.part] = true;
-    model.log_pi[plan.part] = Real::NEG_INFINITY;
+fn dissolve(prob: &Problem, model: &mut Model, plan: Dissolve) {
+    move_through_evidence(prob, model, |_| plan.moves);
+    model.retire(plan.part);
 }
 
 /// How much more likely, in log, a vertex that [`settle_ambiguous`] or [`settle_strays`]
@@ -962,8 +961,7 @@ fn handle_dead_parts(
         }
         let active = (0..k).filter(|i| !model.retired[*i]).count();
         if model.reseeds[j] >= MAX_RESEEDS && active > 1 {
-            model.retired[j] = true;
-            model.log_pi[j] = Real::NEG_INFINITY;
+            model.retire(j);
             events.push(PartEvent {
                 frame: frame_index,
                 part: j,

@@ -210,6 +210,12 @@ pub(crate) struct Model {
 }
 
 impl Model {
+    /// Takes `part` out of use: no prior weight, and its slot free for a split or birth.
+    pub fn retire(&mut self, part: usize) {
+        self.retired[part] = true;
+        self.log_pi[part] = Real::NEG_INFINITY;
+    }
+
     /// The largest σ² of the active parts (0 when none is).
     pub fn largest_sigma2(&self) -> Real {
         (0..self.sigma2.len())
