@@ -1040,8 +1040,9 @@ pub(crate) struct Dissolve {
 /// with each side carried by its own neighbour (the dancer at seed 2: 28 and 42 vertices
 /// across the elbows, 0.15 and 0.23 of the bound), or hold a piece of a part that the
 /// rest of it carries (a foot in two halves, 0.70 of the bound, seed 1). A part that
-/// touches no other part stays. `labels`: each vertex's part; `motion[f][k]`: part k's
-/// transform in final frame f. Needs the surface graph.
+/// touches no other part stays. With `small_only`, only the parts smaller than a split's
+/// side are considered (to free a slot for a split at a fixed K). `labels`: each vertex's
+/// part; `motion[f][k]`: part k's transform in final frame f. Needs the surface graph.
 pub(crate) fn plan_dissolve(
     prob: &Problem,
     model: &Model,
@@ -1049,6 +1050,7 @@ pub(crate) fn plan_dissolve(
     scene: &HistoryScene,
     motion: &[Vec<RigidTransform>],
     limit: Real,
+    small_only: bool,
 ) -> Option<Dissolve> {
     let graph = Surface::of(prob)?;
     let touching = touching_parts(&graph, labels, &model.retired);
@@ -1058,6 +1060,7 @@ pub(crate) fn plan_dissolve(
     let ambiguous = AMBIGUOUS_EXCESS * scene.evidence_scale2(limit) * motion.len() as Real;
     let candidates: Vec<usize> = (0..prob.k)
         .filter(|j| !model.retired[*j] && !members[*j].is_empty() && !touching[*j].is_empty())
+        .filter(|j| !small_only || members[*j].len() < min_side)
         .collect();
     let plans: Vec<(Real, Dissolve)> = candidates
         .par_iter()

@@ -116,8 +116,8 @@ pub struct SolverParams {
     /// sides' past frames are re-fitted to their own vertices, and neither is split or
     /// merged again for a few frames. Default 3: on the dancer (K=13, seed 1) the worst
     /// soft error fell from 3.54 % to under 3 % of the diagonal, and the robot arm of
-    /// boxes (`synth::arm`) is segmented with ARI 0.998 instead of 0.81. 0 disables the
-    /// moves (the paper's model).
+    /// boxes (`synth::arm`, K=5, seeds 1–3) is segmented with ARI 1.000 / 1.000 / 0.707
+    /// instead of 0.697 / 0.698 / 0.699. 0 disables the moves (the paper's model).
     pub split_ratio: Real,
     /// Two parts whose motions never carried a region further apart than this fraction
     /// of the diagonal (RMS over the region) may be merged to free a slot for a split.
@@ -151,8 +151,8 @@ pub struct SolverParams {
     /// learnt; [`super::FrameResult::parts`] is the number in use when each frame was
     /// solved. Default `false`: K parts throughout. Measured (seeds 1–3): the cylinder
     /// from 6 parts, or from 24 with 6 at the start, ends with its 3 (ARI 1.0, worst frame
-    /// ≤ 0.12 %; 0.44 % with 0.5 % noise); the robot arm from 10, or 24 with 6, with its 5
-    /// (ARI 0.998, seed 1); the dancer from 26 with 16, 17, 18 of its 13 (ARI 0.80, 0.80,
+    /// ≤ 0.12 %; 0.44 % with 0.5 % noise); the robot arm from 10 with its 5 (ARI 0.976,
+    /// seed 1), from 24 with 6 at the start with 5, 5, 6 (ARI 1.00, 1.00, 0.99); the dancer from 26 with 16, 17, 18 of its 13 (ARI 0.80, 0.80,
     /// 0.81, above the fixed K = 13's 0.67, 0.82, 0.69; worst frame 2.3, 2.7, 6.8 %), from
     /// 24 with 6 at the start with 14, 19, 18 (ARI 0.84, 0.83, 0.81; 2.8, 4.8, 3.1 %).
     /// With `history_refit`, after its relabelling, a part whose vertices the parts
@@ -190,8 +190,9 @@ pub struct SolverParams {
     /// the parts it touches carries it best. The online moves only see the window. Default
     /// `false`; on with `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer at
     /// K=13, worst frame 1.27 / 0.72 / 2.03 % against 1.65 / 0.87 / 2.24 %, ARI 0.94 / 0.98
-    /// / 0.92 against 0.67 / 0.82 / 0.69; the robot arm at K=5, 0.48 / 0.62 / 0.57 %
-    /// against 0.56 %; on the Fox, more parts, each tracked over the whole clip (Fox Run
+    /// / 0.92 against 0.67 / 0.82 / 0.69; the robot arm at K=5, ARI 0.999 / 0.999 / 0.960
+    /// against 1.000 / 1.000 / 0.707 (worst 0.96 / 0.89 / 0.58 % against 0.55 / 0.67 /
+    /// 1.65 %); on the Fox, more parts, each tracked over the whole clip (Fox Run
     /// with `auto`, seed 1: mean 2.1 % against 2.7 %).
     pub history_refit: bool,
     /// With `history_refit`, each refit of a part's motion over the history also starts

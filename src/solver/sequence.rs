@@ -775,17 +775,18 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 /// The refinement over the whole history ([`super::SolverParams::history_refit`]), once
 /// every frame is final: every part's motion re-estimated from its own vertices
 /// ([`refit_parts`]); the parts another part's motion carries within the noise of their
-/// own fit merged into it ([`plan_absorb`]); then the best split over the history
-/// ([`plan_history_split`]) into a free slot, or into one the final merge's rule frees
-/// (`plan_history_merge`), until none is left or K splits were made; last, the vertices
-/// another part's motion carries clearly better moved to it ([`relabel_vertices`]), those
-/// that no motion tells apart and the surface cuts off from their part's vertices moved
-/// to the part that reaches them ([`settle_ambiguous`]), the pieces of a part cut off
-/// along the surface from its largest moved to the touching part that carries them best
-/// ([`settle_strays`]), with `learn_parts` the parts whose vertices the touching parts'
-/// motions carry within the noise dissolved into them ([`plan_dissolve`]), and every
-/// part refitted. Each split, merge and dissolution (a merge into the part that takes
-/// most of its vertices) is an event of the last frame.
+/// own fit merged into it ([`plan_absorb`]); the splits over the history
+/// ([`split_over_history`]); then the vertices another part's motion carries clearly
+/// better moved to it ([`relabel_vertices`]), those that no motion tells apart and the
+/// surface cuts off from their part's vertices moved to the part that reaches them
+/// ([`settle_ambiguous`]), the pieces of a part cut off along the surface from its
+/// largest moved to the touching part that carries them best ([`settle_strays`]); where a
+/// split found no slot and this left parts smaller than a split's side, those dissolved,
+/// every part refitted, and the splits and the relabelling run once more; with
+/// `learn_parts` the parts whose vertices the touching parts' motions carry within the
+/// noise dissolved into them ([`plan_dissolve`]), and every part refitted. Each split,
+/// merge and dissolution (a merge into the part that takes most of its vertices) is an
+/// event of the last frame.
 fn history_refit(
     prob: &Problem,
     model: &mut Model,
@@ -818,11 +819,100 @@ fn history_refit(
         });
     }
     let mut searched = SplitCache::default();
+    let split = |model: &mut Model,
+                 finalized: &mut [Option<Finalized>],
+                 events: &mut Vec<PartEvent>,
+                 searched: &mut SplitCache| {
+        split_over_history(
+            prob,
+            model,
+            finalized,
+            events,
+            last_frame,
+            &scene,
+            (limit, clip),
+            searched,
+        )
+    };
+    let blocked = split(model, finalized, events, &mut searched);
+    let relabel = |model: &mut Model, finalized: &[Option<Finalized>]| {
+        let (labels, motion) = (labels_of(prob, model), motion_of(finalized));
+        let cross = CrossCosts::new(prob, model, &labels, &scene, &motion);
+        relabel_vertices(prob, model, &labels, &scene, &cross, &motion, limit);
+        settle(prob, model, &scene, &cross, limit);
+    };
+    relabel(model, finalized);
+    // A split that found no slot may find one now: the relabel can leave a part smaller
+    // than a split's side, no part the history refit fits. Such parts are dissolved into
+    // the parts touching them, every part refitted, and the splits and the relabel run
+    // once more (the arm at K=5, seed 3: the drop of the boom and a piece of the forearm
+    // held the slot that the forearm, left with the hand, needed; the relabel gave the
+    // drop to the boom and left 6 vertices).
+    if blocked {
+        let mut freed = false;
+        while let Some(small) = plan_dissolve(
+            prob,
+            model,
+            &labels_of(prob, model),
+            &scene,
+            &motion_of(finalized),
+            limit,
+            true,
+        ) {
+            events.push(PartEvent {
+                frame: last_frame,
+                part: small.part,
+                kind: PartEventKind::Merged { into: small.into },
+            });
+            dissolve(prob, model, small);
+            freed = true;
+        }
+        if freed {
+            refit(model, finalized);
+            split(model, finalized, events, &mut searched);
+            relabel(model, finalized);
+        }
+    }
+    let motion = motion_of(finalized);
+    if prob.params.learn_parts {
+        while let Some(plan) = plan_dissolve(
+            prob,
+            model,
+            &labels_of(prob, model),
+            &scene,
+            &motion,
+            limit,
+            false,
+        ) {
+            events.push(PartEvent {
+                frame: last_frame,
+                part: plan.part,
+                kind: PartEventKind::Merged { into: plan.into },
+            });
+            dissolve(prob, model, plan);
+        }
+    }
+    refit(model, finalized);
+}
+
+/// The history refit's splits ([`plan_history_split`]) into a free slot, or into one the
+/// final merge's rule frees (`plan_history_merge`), until none is left or K splits were
+/// made. Whether it stopped for want of a slot.
+#[allow(clippy::too_many_arguments)]
+fn split_over_history(
+    prob: &Problem,
+    model: &mut Model,
+    finalized: &mut [Option<Finalized>],
+    events: &mut Vec<PartEvent>,
+    last_frame: usize,
+    scene: &HistoryScene,
+    (limit, clip): (Real, Real),
+    searched: &mut SplitCache,
+) -> bool {
     for _ in 0..prob.k {
         let labels = labels_of(prob, model);
         let motion = motion_of(finalized);
-        let Some(plan) =
-            plan_history_split(prob, model, &labels, &scene, &motion, limit, &mut searched)
+        let Some(plan) = plan_history_split(prob, model, &labels, scene, &motion, limit, searched)
         else {
             break;
         };
@@ -831,7 +921,7 @@ fn history_refit(
             None => {
                 let fit = HistoryFit::new(prob, model, &labels, &history_frames(finalized), clip);
                 let Some((into, from)) = plan_history_merge(prob, model, &fit, limit) else {
-                    break;
+                    return true;
                 };
                 merge(prob, model, into, from);
                 events.push(PartEvent {
@@ -851,7 +941,7 @@ fn history_refit(
             &plan,
             child,
             &mut final_motion(finalized),
-            &scene,
+            scene,
             limit,
         ) {
             break;
@@ -865,23 +955,7 @@ fn history_refit(
             },
         });
     }
-    let (labels, motion) = (labels_of(prob, model), motion_of(finalized));
-    let cross = CrossCosts::new(prob, model, &labels, &scene, &motion);
-    relabel_vertices(prob, model, &labels, &scene, &cross, &motion, limit);
-    settle(prob, model, &scene, &cross, limit);
-    if prob.params.learn_parts {
-        while let Some(plan) =
-            plan_dissolve(prob, model, &labels_of(prob, model), &scene, &motion, limit)
-        {
-            events.push(PartEvent {
-                frame: last_frame,
-                part: plan.part,
-                kind: PartEventKind::Merged { into: plan.into },
-            });
-            dissolve(prob, model, plan);
-        }
-    }
-    refit(model, finalized);
+    false
 }
 
 /// Gives each of the dissolved part's vertices the part that `plan` moves it to, through

@@ -1,22 +1,26 @@
 //! A crane-like robot arm of boxes with L-shaped junctions, as **one connected surface**
 //! (issue 6).
 //!
-//! Start at [`arm`]. A square `base`; a vertical `column` on it; a `boom` across the
+//! Start at [`arm`]. A square `base`; a vertical `column` on it (a flat box, 0.16 × 0.10:
+//! a square column looks the same turned by a quarter, and with `"clusters": "auto"` it
+//! broke into pieces that each turned their own way, seed 3); a `boom` across the
 //! column's top that is itself an L (a horizontal beam and a drop at its tip); a `forearm`
-//! hanging from the drop's lower end and pointing back, under the beam, towards the
-//! column; a flat `hand` (a wide vertical plate) at the forearm's inner end. The boxes are
-//! united and remeshed by surface nets over the union of their signed distance fields, so
-//! the reference is a single closed, connected surface: nothing in the topology says where
-//! one part ends. Every vertex belongs to the part of the box nearest to it (smallest
-//! signed distance). The junctions are L-shaped and the forearm and hand sit in the
-//! boom's concavity, where one spatial Gaussian per part cannot draw the boundaries.
+//! pointing back from the drop's foot, under the beam, towards the column; a `hand` (a
+//! vertical plate) at the forearm's inner end, beside the column. The boxes are united
+//! and remeshed by surface nets over the union of their signed distance fields, so the
+//! reference is a single closed, connected surface: nothing in the topology says where one
+//! part ends. Every vertex belongs to the part of the box nearest to it (smallest signed
+//! distance). The boom's Gaussian spans the concavity that the forearm and hand sit in:
+//! one spatial Gaussian per part, even fitted to the true parts, segments the reference
+//! at ARI 0.89, and the mixture's optimum from there at 0.58.
 //!
 //! The joints turn about different axes, each starting at its own time: the column yaws
-//! about the vertical (from frame 6), the boom pitches up about y at the column's top
-//! (from frame 25), the elbow at the drop's lower end bends about y (from frame 38) and
-//! the wrist turns the hand about the vertical (from frame 50); from frame 88 the joints
-//! turn part of the way back. No vertex moves more than 2 % of the diagonal between
-//! frames.
+//! about the vertical (from frame 6), the boom pitches its tip up about y at the column's
+//! top (from frame 25), the elbow at the drop's foot lowers the forearm about y (from
+//! frame 38) and the wrist rolls the hand about the forearm's axis (from frame 50); from
+//! frame 88 the joints turn part of the way back. No vertex moves more than 2 % of the
+//! diagonal between frames, and the parts that do not touch stay at least 0.08 apart (the
+//! diagonal is 1.36).
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -59,20 +63,24 @@ impl Cuboid {
 
 /// The boxes and the part each belongs to. Neighbours overlap, so that their union is
 /// one solid.
-const BOXES: [(usize, Cuboid); 5] = [
-    (0, Cuboid::new([-0.25, -0.25, 0.0], [0.25, 0.25, 0.15])),
-    (1, Cuboid::new([-0.07, -0.07, 0.1], [0.07, 0.07, 0.86])),
+const BOXES: [(usize, Cuboid); 6] = [
+    (0, Cuboid::new([-0.15, -0.15, 0.0], [0.15, 0.15, 0.1])),
+    (1, Cuboid::new([-0.08, -0.05, 0.08], [0.08, 0.05, 0.86])),
+    // The boom is an L: a beam across the column's top and a drop at its tip.
     (2, Cuboid::new([-0.15, -0.06, 0.8], [0.8, 0.06, 0.92])),
-    (3, Cuboid::new([0.69, -0.05, 0.42], [0.79, 0.05, 0.84])),
-    (4, Cuboid::new([0.66, -0.09, 0.34], [0.94, 0.09, 0.44])),
+    (2, Cuboid::new([0.68, -0.06, 0.25], [0.8, 0.06, 0.86])),
+    // The forearm points back from the drop's foot, under the beam, towards the column.
+    (3, Cuboid::new([0.24, -0.05, 0.25], [0.74, 0.05, 0.35])),
+    // The hand: a vertical plate at the forearm's inner end, beside the column.
+    (4, Cuboid::new([0.16, -0.1, 0.25], [0.26, 0.1, 0.72])),
 ];
 
-/// Column yaw pivot (a vertical axis through the origin), boom pitch pivot, elbow pivot,
-/// wrist axis point.
+/// Column yaw pivot (a vertical axis through the origin), boom pitch pivot (at the
+/// column's top), elbow pivot (the drop's foot), wrist pivot (on the forearm's axis).
 const COLUMN_PIVOT: Vec3 = Vec3::new(0.0, 0.0, 0.0);
 const BOOM_PIVOT: Vec3 = Vec3::new(0.0, 0.0, 0.86);
-const HOOK_PIVOT: Vec3 = Vec3::new(0.74, 0.0, 0.86);
-const WRIST_PIVOT: Vec3 = Vec3::new(0.74, 0.0, 0.44);
+const ELBOW_PIVOT: Vec3 = Vec3::new(0.74, 0.0, 0.3);
+const WRIST_PIVOT: Vec3 = Vec3::new(0.21, 0.0, 0.3);
 
 /// 0 before `start`, 1 after `start + length`, smooth in between.
 fn ramp(frame: Real, start: Real, length: Real) -> Real {
@@ -84,15 +92,16 @@ fn ramp(frame: Real, start: Real, length: Real) -> Real {
 fn joint_angles(frame: usize) -> [Real; 4] {
     let f = frame as Real;
     let yaw = 50.0 * ramp(f, 6.0, 75.0) - 30.0 * ramp(f, 106.0, 75.0);
+    // Negative pitch lifts the boom's tip; a negative elbow lowers the hand.
     let pitch = -30.0 * ramp(f, 25.0, 63.0) + 15.0 * ramp(f, 112.0, 63.0);
-    let swing = 35.0 * ramp(f, 38.0, 56.0) - 50.0 * ramp(f, 88.0, 75.0);
-    let tilt = 40.0 * ramp(f, 50.0, 60.0) - 70.0 * ramp(f, 115.0, 60.0);
-    [yaw, pitch, swing, tilt]
+    let elbow = -25.0 * ramp(f, 38.0, 56.0) + 15.0 * ramp(f, 88.0, 75.0);
+    let wrist = 40.0 * ramp(f, 50.0, 60.0) - 70.0 * ramp(f, 115.0, 60.0);
+    [yaw, pitch, elbow, wrist]
 }
 
 /// Every part's transform at `frame`, reference → frame.
 fn transforms_at(frame: usize) -> Vec<RigidTransform> {
-    let [yaw, pitch, swing, tilt] = joint_angles(frame);
+    let [yaw, pitch, elbow, wrist] = joint_angles(frame);
     let turn = |axis: Vector3<Real>, deg: Real, centre: &Vec3| {
         rotation_about(
             UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians()),
@@ -101,9 +110,10 @@ fn transforms_at(frame: usize) -> Vec<RigidTransform> {
     };
     let column = turn(Vector3::z(), yaw, &COLUMN_PIVOT);
     let boom = column.compose(&turn(Vector3::y(), pitch, &BOOM_PIVOT));
-    let hook = boom.compose(&turn(Vector3::x(), swing, &HOOK_PIVOT));
-    let hand = hook.compose(&turn(Vector3::y(), tilt, &WRIST_PIVOT));
-    vec![RigidTransform::identity(), column, boom, hook, hand]
+    let forearm = boom.compose(&turn(Vector3::y(), elbow, &ELBOW_PIVOT));
+    // The wrist rolls the hand about the forearm's axis.
+    let hand = forearm.compose(&turn(Vector3::x(), wrist, &WRIST_PIVOT));
+    vec![RigidTransform::identity(), column, boom, forearm, hand]
 }
 
 /// The robot arm, observed as `opts` says.
