@@ -172,9 +172,9 @@ fn cesium_man_walk_is_tracked_against_its_posed_truth() {
 /// Fox *Run* (35 frames at 30 fps, 22 joints, every vertex observed, data seed 1) with
 /// `"clusters": "auto"` (solver seed 3) is tracked within the bounds, and
 /// `coverage_refit`, which `auto` turns on, is what brings it there. Measured: soft error
-/// mean 1.50 %, max 3.73 %; without the coverage refit mean 2.18 %, max 2.84 %. (The same
+/// mean 1.69 %, max 3.49 %; without the coverage refit mean 2.11 %, max 2.96 %. (The same
 /// clip through `synth gltf` files and `run`, whose mesh passes through the glb's 32-bit
-/// floats, gives 1.11 % / 1.93 %: on real models the result moves with differences that
+/// floats, gives 1.20 % / 1.87 %: on real models the result moves with differences that
 /// small.)
 #[test]
 fn fox_run_is_tracked_with_auto_and_the_coverage_refit_brings_it_within_bounds() {

@@ -304,7 +304,9 @@ fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
 // straddled the elbows (28 and 42 vertices, each side carried by its neighbour's motion)
 // and the left forearm was in three. The parts whose vertices the touching parts' motions
 // carry within the noise are dissolved into them (issue 6): 14 parts (ARI 0.972, worst
-// soft 1.74 %; without dissolving 16 parts, ARI 0.968, worst 3.05 %).
+// soft 1.74 %; without dissolving 16 parts, ARI 0.968, worst 3.05 %). Since the history
+// refit also tries each frame from the motion before carried on, 13 parts (ARI 0.967,
+// worst 0.89 %).
 #[test]
 fn dancer_learns_its_count_within_one_with_auto() {
     let seq = dancer_sequence(2);

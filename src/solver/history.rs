@@ -136,26 +136,35 @@ impl<'a> HistoryScene<'a> {
         vertices: &[usize],
         motion: &[RigidTransform],
     ) -> Vec<Vec<Real>> {
-        self.frames
-            .par_iter()
-            .zip(&self.spacing)
+        (0..self.frames.len())
+            .into_par_iter()
             .zip(motion)
-            .map(|((targets, &spacing), t)| {
-                if targets.points.is_empty() {
-                    return vec![0.0; vertices.len()];
-                }
-                let r = t.matrix();
-                vertices
-                    .iter()
-                    .map(|&v| {
-                        let p = r * prob.x[v] + t.translation;
-                        let nn = targets.tree.nearest_one::<SquaredEuclidean>(&as_array(&p));
-                        let d = targets.points[nn.item as usize] - p;
-                        let along = (r * prob.normals[v]).dot(&d);
-                        let off = (nn.distance.sqrt() - spacing).max(0.0);
-                        (along * along + off * off).min(self.clip2)
-                    })
-                    .collect()
+            .map(|(f, t)| self.frame_costs(prob, vertices, f, t))
+            .collect()
+    }
+
+    /// [`HistoryScene::costs`] in frame `f` alone, under `t`.
+    fn frame_costs(
+        &self,
+        prob: &Problem,
+        vertices: &[usize],
+        f: usize,
+        t: &RigidTransform,
+    ) -> Vec<Real> {
+        let (targets, spacing) = (&self.frames[f], self.spacing[f]);
+        if targets.points.is_empty() {
+            return vec![0.0; vertices.len()];
+        }
+        let r = t.matrix();
+        vertices
+            .iter()
+            .map(|&v| {
+                let p = r * prob.x[v] + t.translation;
+                let nn = targets.tree.nearest_one::<SquaredEuclidean>(&as_array(&p));
+                let d = targets.points[nn.item as usize] - p;
+                let along = (r * prob.normals[v]).dot(&d);
+                let off = (nn.distance.sqrt() - spacing).max(0.0);
+                (along * along + off * off).min(self.clip2)
             })
             .collect()
     }
@@ -222,8 +231,16 @@ impl<'a> HistoryScene<'a> {
 }
 
 /// Re-estimates every active part's motion over the whole sequence from its vertices
-/// (`labels`), frame by frame as [`HistoryScene::fit`] does, and keeps, per frame, the
-/// refit where its vertices cost less than under the motion they had. With
+/// (`labels`), frame by frame as [`HistoryScene::fit`] does. Per frame the candidates are
+/// the motion the part had, the refits, and with `coverage_refit`, from the second frame
+/// on, the motion chosen in the frame before carried on at the speed it came with (refined
+/// by ICP); of those that
+/// cost within [`TIED_EXCESS`] of the least, the one nearest to that prediction (mean
+/// squared distance of the vertices) is kept. The data cannot tell them apart, the motion
+/// before can: a part symmetric about its axis kept a turn about it that the online fit
+/// gave it in a window of frames (the noisy cylinder's top with `auto`: through `synth`
+/// files at seed 2 by 11° to 45° in frames 4–5, 8–9 and 15–16; in memory at seed 3 by
+/// 11.7° in the last frame, worst soft error 1.40 %, 0.86 % now). With
 /// [`super::SolverParams::coverage_refit`] the part is also refitted from the motion of
 /// each part that touches it along the surface, and a frame's candidate motions (the
 /// old one among them) are judged by the vertices' cost plus the observations left
@@ -237,9 +254,11 @@ pub(crate) fn refit_parts(
     labels: &[usize],
     scene: &HistoryScene,
     motion: &mut [&mut Vec<RigidTransform>],
+    limit: Real,
 ) {
     let parts: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
     let cover = prob.params.coverage_refit;
+    let scale2 = scene.evidence_scale2(limit);
     let adjacent = match Surface::of(prob).filter(|_| cover) {
         Some(graph) => touching_parts(&graph, labels, &model.retired),
         None => vec![Vec::new(); prob.k],
@@ -281,7 +300,7 @@ pub(crate) fn refit_parts(
     } else {
         Vec::new()
     };
-    let refits: Vec<(usize, Vec<Option<RigidTransform>>)> = parts
+    let refits: Vec<(usize, Vec<RigidTransform>)> = parts
         .par_iter()
         .filter_map(|&part| {
             let vertices = &members[part];
@@ -290,62 +309,111 @@ pub(crate) fn refit_parts(
             }
             let of = |q: usize| -> Vec<RigidTransform> { frozen.iter().map(|m| m[q]).collect() };
             let old = of(part);
-            let total = |m: &[RigidTransform]| -> Vec<Real> {
-                let c: Vec<Real> = scene
-                    .costs(prob, vertices, m)
-                    .iter()
-                    .map(|f| f.iter().sum())
-                    .collect();
-                if !cover {
+            // Frame f's cost under `t`.
+            let total_at = |f: usize, t: &RigidTransform| -> Real {
+                let c: Real = scene.frame_costs(prob, vertices, f, t).iter().sum();
+                let targets = &scene.frames[f];
+                if !cover || targets.points.is_empty() {
                     return c;
                 }
-                c.into_iter()
-                    .enumerate()
-                    .map(|(f, c)| {
-                        let targets = &scene.frames[f];
-                        if targets.points.is_empty() {
-                            return c;
-                        }
-                        let moved: Vec<Vec3> =
-                            vertices.iter().map(|&v| m[f].apply(&prob.x[v])).collect();
-                        let t = Targets::new(&moved);
-                        let uncovered: Real = targets
-                            .points
-                            .iter()
-                            .zip(&nearest[f])
-                            .map(|(o, &(d1, q1, d2))| {
-                                let other = if q1 == part { d2 } else { d1 };
-                                let d = t
-                                    .tree
-                                    .nearest_one::<SquaredEuclidean>(&as_array(o))
-                                    .distance;
-                                other.min(d)
-                            })
-                            .sum();
-                        c + uncovered
+                let moved: Vec<Vec3> = vertices.iter().map(|&v| t.apply(&prob.x[v])).collect();
+                let mine = Targets::new(&moved);
+                let uncovered: Real = targets
+                    .points
+                    .iter()
+                    .zip(&nearest[f])
+                    .map(|(o, &(d1, q1, d2))| {
+                        let other = if q1 == part { d2 } else { d1 };
+                        let d = mine
+                            .tree
+                            .nearest_one::<SquaredEuclidean>(&as_array(o))
+                            .distance;
+                        other.min(d)
                     })
+                    .sum();
+                c + uncovered
+            };
+            let total = |m: &[RigidTransform]| -> Vec<Real> {
+                (0..m.len())
+                    .into_par_iter()
+                    .map(|f| total_at(f, &m[f]))
                     .collect()
             };
-            let mut best: Vec<(Real, Option<RigidTransform>)> =
-                total(&old).into_iter().map(|c| (c, None)).collect();
+            // Per frame, every candidate motion with its cost: the old one first.
+            let mut candidates: Vec<Vec<(Real, RigidTransform)>> = total(&old)
+                .into_iter()
+                .zip(&old)
+                .map(|(c, t)| vec![(c, *t)])
+                .collect();
             for parent in std::iter::once(part).chain(adjacent[part].iter().copied()) {
                 let new = scene.fit(prob, vertices, &of(parent));
-                for ((b, t), c) in best.iter_mut().zip(&new).zip(total(&new)) {
-                    if c < b.0 {
-                        *b = (c, Some(*t));
-                    }
+                for ((frame, t), c) in candidates.iter_mut().zip(&new).zip(total(&new)) {
+                    frame.push((c, *t));
                 }
             }
-            Some((part, best.into_iter().map(|b| b.1).collect()))
+            let stride = vertices.len().div_ceil(FIT_VERTICES).max(1);
+            let sample: Vec<usize> = vertices.iter().step_by(stride).copied().collect();
+            let margin = TIED_EXCESS * scale2 * vertices.len() as Real;
+            let mut chosen: Vec<RigidTransform> = Vec::with_capacity(candidates.len());
+            for (f, frame) in candidates.iter_mut().enumerate() {
+                // The frame before's motion, carried on at the speed it came with, and
+                // refined by ICP: the motion that a part symmetric about an axis keeps
+                // where the data cannot see it turn.
+                let predicted = match chosen.as_slice() {
+                    [.., a, b] => Some(b.compose(&a.inverse()).compose(b)),
+                    [b] => Some(*b),
+                    [] => None,
+                };
+                // Only where the cost sees what the part leaves uncovered: the vertices'
+                // cost alone is blind to a part sliding along the observed surface, and
+                // the prediction slid (the dancer at K=13, seeds 1–3: worst 2.38 / 1.00 /
+                // 2.42 % against 1.10 / 0.67 / 2.08 %).
+                if let (Some(p), true) = (predicted, cover) {
+                    if !scene.frames[f].points.is_empty() {
+                        if let Some(t) =
+                            best_fit(prob, &sample, &scene.frames[f], &[p], ICP_ITERATIONS)
+                        {
+                            frame.push((total_at(f, &t), t));
+                        }
+                    }
+                }
+                let least = frame.iter().map(|c| c.0).fold(Real::INFINITY, Real::min);
+                let pick = match predicted.as_ref() {
+                    // Of the candidates the data cannot tell apart, the one nearest to the
+                    // prediction.
+                    Some(before) => frame
+                        .iter()
+                        .filter(|c| c.0 <= least + margin)
+                        .map(|c| (displacement(prob, &sample, before, &c.1), c))
+                        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.0.total_cmp(&b.1.0)))
+                        .map(|(_, c)| c.1),
+                    None => frame.iter().find(|c| c.0 == least).map(|c| c.1),
+                }
+                .expect("a candidate");
+                chosen.push(pick);
+            }
+            Some((part, chosen))
         })
         .collect();
-    for (part, better) in refits {
-        for (frame, t) in motion.iter_mut().zip(better) {
-            if let Some(t) = t {
-                frame[part] = t;
-            }
+    for (part, chosen) in refits {
+        for (frame, t) in motion.iter_mut().zip(chosen) {
+            frame[part] = t;
         }
     }
+}
+
+/// The mean squared distance between `vertices` moved by `a` and by `b`.
+fn displacement(
+    prob: &Problem,
+    vertices: &[usize],
+    a: &RigidTransform,
+    b: &RigidTransform,
+) -> Real {
+    let sum: Real = vertices
+        .iter()
+        .map(|&v| (a.apply(&prob.x[v]) - b.apply(&prob.x[v])).norm_squared())
+        .sum();
+    sum / vertices.len().max(1) as Real
 }
 
 /// For each of the `retired.len()` parts, the other active parts that its vertices touch
@@ -924,6 +992,14 @@ pub(crate) fn relabel_vertices(
     }
 }
 
+/// How much more than the least a candidate motion of a part may cost in a frame, per
+/// vertex and in units of the evidence scale² ([`HistoryScene::evidence_scale2`]), for
+/// [`refit_parts`] to count it as tied with the least: of tied candidates the one nearest
+/// to the frame before's motion carried on wins. At 0.1 ([`AMBIGUOUS_EXCESS`]) it took
+/// candidates that the data tells apart for ties: the arm's mean soft error with `auto`
+/// rose from 0.22 to 0.41 % (seed 1).
+const TIED_EXCESS: Real = 0.025;
+
 /// How far a part's motion may carry a vertex beyond the best motion, on average per
 /// frame and in units of the evidence scale² ([`HistoryScene::evidence_scale2`]), for
 /// the part to remain one of the vertex's candidates in [`settle_ambiguous`]. A tenth:
@@ -1325,7 +1401,107 @@ fn nearest_anchor(
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::{Unit, UnitQuaternion};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
     use super::*;
+    use crate::geometry::Frame;
+    use crate::solver::SolverParams;
+    use crate::solver::sequence::initial_model;
+
+    /// An open tube about z: six rings of 18 vertices (20° apart), 0.35 apart, radius 1.
+    fn tube() -> (Vec<Vec3>, Vec<[u32; 3]>) {
+        let (rings, around) = (6u32, 18u32);
+        let x = (0..rings)
+            .flat_map(|r| {
+                (0..around).map(move |a| {
+                    let angle = (a as Real * 20.0).to_radians();
+                    Vec3::new(angle.cos(), angle.sin(), 0.35 * r as Real)
+                })
+            })
+            .collect();
+        let at = |r: u32, a: u32| r * around + a % around;
+        let triangles = (0..rings - 1)
+            .flat_map(|r| {
+                (0..around).flat_map(move |a| {
+                    [
+                        [at(r, a), at(r, a + 1), at(r + 1, a + 1)],
+                        [at(r, a), at(r + 1, a + 1), at(r + 1, a)],
+                    ]
+                })
+            })
+            .collect();
+        (x, triangles)
+    }
+
+    #[test]
+    fn a_refit_the_data_cannot_tell_from_a_spin_follows_the_frames_before() {
+        // The tube stands still, then moves by 0.5 along x in the last frame, observed at
+        // its vertices. Its motion as found had it turned by 20° about its own axis in frame
+        // 2: every vertex on another's observation, so the data cost the same.
+        let (x, triangles) = tube();
+        let shift = RigidTransform {
+            rotation: UnitQuaternion::identity(),
+            translation: Vec3::new(0.5, 0.0, 0.0),
+        };
+        let truth = [RigidTransform::identity(); 3]
+            .into_iter()
+            .chain([shift])
+            .collect::<Vec<_>>();
+        let frames: Vec<Frame> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, t)| Frame {
+                time: i as Real,
+                points: x.iter().map(|p| t.apply(p)).collect(),
+            })
+            .collect();
+        let params = SolverParams {
+            clusters: 1,
+            history_refit: true,
+            coverage_refit: true,
+            ..SolverParams::default()
+        };
+        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
+        let limit = 0.01 * prob.diag;
+        let scene = HistoryScene::new(&prob, &[0, 1, 2, 3], 2.5 * limit);
+        let spin = RigidTransform {
+            rotation: UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vec3::z()),
+                (20.0 as Real).to_radians(),
+            ),
+            translation: Vec3::zeros(),
+        };
+        let mut found = truth.clone();
+        found[2] = spin;
+        let costs = |m: &RigidTransform| -> Real {
+            let motion = vec![*m; 4];
+            scene.costs(&prob, &(0..x.len()).collect::<Vec<_>>(), &motion)[2]
+                .iter()
+                .sum()
+        };
+        assert!(
+            costs(&spin) < 1e-12,
+            "the spin is invisible: {}",
+            costs(&spin)
+        );
+        let mut motion: Vec<Vec<RigidTransform>> = found.iter().map(|t| vec![*t]).collect();
+        refit_parts(
+            &prob,
+            &model,
+            &vec![0; x.len()],
+            &scene,
+            &mut motion.iter_mut().collect::<Vec<_>>(),
+            limit,
+        );
+        let p = Vec3::new(1.0, 0.0, 0.7);
+        for (f, t) in truth.iter().enumerate() {
+            let error = (motion[f][0].apply(&p) - t.apply(&p)).norm();
+            assert!(error < 1e-6, "frame {f}: {error}");
+        }
+    }
 
     /// A path of ten vertices a unit apart, and a separate edge (vertices 10, 11).
     struct PathAndEdge {

@@ -152,8 +152,8 @@ pub struct SolverParams {
     /// solved. Default `false`: K parts throughout. Measured (seeds 1–3): the cylinder
     /// from 6 parts, or from 24 with 6 at the start, ends with its 3 (ARI 1.0, worst frame
     /// ≤ 0.12 %; 0.44 % with 0.5 % noise); the robot arm from 10 with its 5 (ARI 0.976,
-    /// seed 1), from 24 with 6 at the start with 5, 5, 6 (ARI 1.00, 1.00, 0.99); the dancer from 26 with 16, 17, 18 of its 13 (ARI 0.80, 0.80,
-    /// 0.81, above the fixed K = 13's 0.67, 0.82, 0.69; worst frame 2.3, 2.7, 6.8 %), from
+    /// seed 1), from 24 with 6 at the start with 5, 5, 6 (ARI 1.00, 1.00, 0.99); the
+    /// dancer from 26 with 16, 17, 18 of its 13 (ARI 0.80, 0.80, 0.81, above the fixed K = 13's 0.67, 0.82, 0.69; worst frame 2.3, 2.7, 6.8 %), from
     /// 24 with 6 at the start with 14, 19, 18 (ARI 0.84, 0.83, 0.81; 2.8, 4.8, 3.1 %).
     /// With `history_refit`, after its relabelling, a part whose vertices the parts
     /// touching it along the surface carry within the noise (each vertex under whichever
@@ -193,7 +193,10 @@ pub struct SolverParams {
     /// / 0.92 against 0.67 / 0.82 / 0.69; the robot arm at K=5, ARI 0.999 / 0.999 / 0.960
     /// against 1.000 / 1.000 / 0.707 (worst 0.96 / 0.89 / 0.58 % against 0.55 / 0.67 /
     /// 1.65 %); on the Fox, more parts, each tracked over the whole clip (Fox Run
-    /// with `auto`, seed 1: mean 2.1 % against 2.7 %).
+    /// with `auto`, seed 1: mean 2.1 % against 2.7 %). Of a frame's candidate motions that
+    /// the data cannot tell apart, the refit keeps the one nearest to the motion before
+    /// carried on: the dancer at K=13 then 1.10 / 0.67 / 2.08 %, ARI 0.95 / 0.98 / 0.94; the
+    /// arm at K=5 0.999 / 0.999 / 0.966, worst 1.23 / 0.87 / 0.80 %.
     pub history_refit: bool,
     /// With `history_refit`, each refit of a part's motion over the history also starts
     /// from the motion of every part that touches it along the surface (the part's offset
@@ -214,7 +217,16 @@ pub struct SolverParams {
     /// 1.48 % against 1.60 / 1.35 / 1.32 %, its worst frame 3.4–3.6 % against 2.2–3.3 %.
     /// At the dancer's true count (K=13, `history_refit`) seed 3's worst frame rises from
     /// 2.03 % to 3.25 %. (These figures were measured before `learn_parts` dissolved parts
-    /// in the history refit.)
+    /// in the history refit.) With the second term the refit also tries each frame from
+    /// the motion before carried on at its speed (without it, the cost cannot see that
+    /// prediction slide along the surface: the dancer at K=13 rose to 2.38 / 1.00 / 2.42
+    /// %). With `auto`, worst frame against before: the dancer 0.56 / 0.89 / 1.34 %
+    /// against 0.73 / 1.74 / 1.59 %, RobotExpressive *Running* 2.07 / 1.62 / 1.63 %
+    /// against 3.45 / 3.60 / 3.73 %, Fox *Walk* 1.43 / 2.55 / 1.66 % against 2.60 / 2.31 /
+    /// 3.75 %; Fox *Run* 3.21 / 8.21 / 1.87 % against 2.61 / 8.89 / 1.93 %, CesiumMan 2.35
+    /// / 3.83 / 2.66 % against 2.11 / 3.21 / 2.43 %, and the arm, which now splits the
+    /// hand's edge off at seeds 1 and 2, 1.01 / 1.02 / 0.92 % against 0.57 / 0.91 / 0.72
+    /// %.
     pub coverage_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample

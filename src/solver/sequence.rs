@@ -805,6 +805,7 @@ fn history_refit(
             &labels_of(prob, model),
             &scene,
             &mut final_motion(finalized),
+            limit,
         );
     };
     refit(model, finalized);

@@ -162,9 +162,9 @@ pub struct ParamsDoc {
     /// whose motions agree within the noise merge, during the sequence and over its whole
     /// history at the end, and with `history_refit` a part that the parts touching it
     /// carry within the noise is dissolved into them; the result's active parts are the
-    /// ones learnt. Measured: the cylinder (3 parts) and the robot arm (5) find their
-    /// count; the dancer (13) ends with 13 or 14 with `"clusters": "auto"` (seeds 1–3),
-    /// with 14 to 19 without `history_refit`.
+    /// ones learnt. Measured with `"clusters": "auto"` (seeds 1–3): the cylinder (3 parts)
+    /// finds its count, the robot arm (5) ends with 6, 6, 5 and the dancer (13) with 13,
+    /// 13, 14; without `history_refit` the dancer ends with 14 to 19.
     learn_parts: Option<bool>,
     /// Parts in use at the start (default 0: all `clusters`; 6 with `"clusters": "auto"`);
     /// the other slots are free for the split and birth moves. At most `clusters`.
