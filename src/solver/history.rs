@@ -381,16 +381,16 @@ pub(crate) fn refit_parts(
                 let pick = match predicted.as_ref() {
                     // Of the candidates the data cannot tell apart, the one nearest to the
                     // prediction.
-                    Some(before) => frame
+                    Some(prediction) => frame
                         .iter()
                         .filter(|c| c.0 <= least + margin)
-                        .map(|c| (displacement(prob, &sample, before, &c.1), c))
+                        .map(|c| (displacement(prob, &sample, prediction, &c.1), c))
                         .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.0.total_cmp(&b.1.0)))
                         .map(|(_, c)| c.1),
                     None => frame.iter().find(|c| c.0 == least).map(|c| c.1),
-                }
-                .expect("a candidate");
-                chosen.push(pick);
+                };
+                // Costs that are not numbers leave the motion the part had.
+                chosen.push(pick.unwrap_or(frame[0].1));
             }
             Some((part, chosen))
         })
