@@ -169,6 +169,12 @@ impl RigidTransform {
         }
     }
 
+    /// This transform carried on at the speed it came with from `before`, the transform
+    /// of the step before: `self · before⁻¹ · self` (constant velocity).
+    pub fn extrapolate(&self, before: &RigidTransform) -> Self {
+        self.compose(&before.inverse()).compose(self)
+    }
+
     /// The rotation as a unit quaternion `[x, y, z, w]` (glTF order).
     pub fn quaternion_xyzw(&self) -> [Real; 4] {
         let q = self.rotation.quaternion();

@@ -209,8 +209,7 @@ impl<'a> HistoryScene<'a> {
         vertices: &[usize],
         parent: &[RigidTransform],
     ) -> Vec<RigidTransform> {
-        let stride = vertices.len().div_ceil(FIT_VERTICES).max(1);
-        let sample: Vec<usize> = vertices.iter().step_by(stride).copied().collect();
+        let sample = fit_sample(vertices);
         let mut out = Vec::with_capacity(parent.len());
         let mut before: Option<(RigidTransform, RigidTransform)> = None;
         for (targets, tp) in self.frames.iter().zip(parent) {
@@ -232,15 +231,17 @@ impl<'a> HistoryScene<'a> {
 
 /// Re-estimates every active part's motion over the whole sequence from its vertices
 /// (`labels`), frame by frame as [`HistoryScene::fit`] does. Per frame the candidates are
-/// the motion the part had, the refits, and with `coverage_refit`, from the second frame
-/// on, the motion chosen in the frame before carried on at the speed it came with (refined
-/// by ICP); of those that
-/// cost within [`TIED_EXCESS`] of the least, the one nearest to that prediction (mean
-/// squared distance of the vertices) is kept. The data cannot tell them apart, the motion
-/// before can: a part symmetric about its axis kept a turn about it that the online fit
-/// gave it in a window of frames (the noisy cylinder's top with `auto`: through `synth`
-/// files at seed 2 by 11° to 45° in frames 4–5, 8–9 and 15–16; in memory at seed 3 by
-/// 11.7° in the last frame, worst soft error 1.40 %, 0.86 % now). With
+/// the motion the part had and the refits; with `coverage_refit` also the prediction,
+/// refined by ICP. The prediction is the motion chosen in the frame before, from the third
+/// frame on carried on at the speed it came with ([`RigidTransform::extrapolate`]). In the
+/// first frame the cheapest candidate is kept; later, of those that cost within
+/// [`TIED_EXCESS`] of the least (all of them in a frame without points), the one nearest
+/// to the prediction (mean squared distance of the vertices). The data cannot tell them
+/// apart, the motion before can: a part symmetric about its axis kept a turn about it
+/// that the online fit gave it in a window of frames (the noisy cylinder's top with
+/// `auto`: through `synth` files at seed 2 by 11° to 45° in frames 4–5, 8–9 and 15–16;
+/// in memory at seed 3 by 11.7° in the last frame, worst soft error 1.40 %, 0.86 %
+/// now). With
 /// [`super::SolverParams::coverage_refit`] the part is also refitted from the motion of
 /// each part that touches it along the surface, and a frame's candidate motions (the
 /// old one among them) are judged by the vertices' cost plus the observations left
@@ -351,8 +352,7 @@ pub(crate) fn refit_parts(
                     frame.push((c, *t));
                 }
             }
-            let stride = vertices.len().div_ceil(FIT_VERTICES).max(1);
-            let sample: Vec<usize> = vertices.iter().step_by(stride).copied().collect();
+            let sample = fit_sample(vertices);
             let margin = TIED_EXCESS * scale2 * vertices.len() as Real;
             let mut chosen: Vec<RigidTransform> = Vec::with_capacity(candidates.len());
             for (f, frame) in candidates.iter_mut().enumerate() {
@@ -360,7 +360,7 @@ pub(crate) fn refit_parts(
                 // refined by ICP: the motion that a part symmetric about an axis keeps
                 // where the data cannot see it turn.
                 let predicted = match chosen.as_slice() {
-                    [.., a, b] => Some(b.compose(&a.inverse()).compose(b)),
+                    [.., a, b] => Some(b.extrapolate(a)),
                     [b] => Some(*b),
                     [] => None,
                 };
@@ -368,14 +368,12 @@ pub(crate) fn refit_parts(
                 // cost alone is blind to a part sliding along the observed surface, and
                 // the prediction slid (the dancer at K=13, seeds 1–3: worst 2.38 / 1.00 /
                 // 2.42 % against 1.10 / 0.67 / 2.08 %).
-                if let (Some(p), true) = (predicted, cover) {
-                    if !scene.frames[f].points.is_empty() {
-                        if let Some(t) =
-                            best_fit(prob, &sample, &scene.frames[f], &[p], ICP_ITERATIONS)
-                        {
-                            frame.push((total_at(f, &t), t));
-                        }
-                    }
+                let targets = &scene.frames[f];
+                if let Some(t) = predicted
+                    .filter(|_| cover && !targets.points.is_empty())
+                    .and_then(|p| best_fit(prob, &sample, targets, &[p], ICP_ITERATIONS))
+                {
+                    frame.push((total_at(f, &t), t));
                 }
                 let least = frame.iter().map(|c| c.0).fold(Real::INFINITY, Real::min);
                 let pick = match predicted.as_ref() {
@@ -385,11 +383,13 @@ pub(crate) fn refit_parts(
                         .iter()
                         .filter(|c| c.0 <= least + margin)
                         .map(|c| (displacement(prob, &sample, prediction, &c.1), c))
+                        .filter(|(d, _)| !d.is_nan())
                         .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.0.total_cmp(&b.1.0)))
                         .map(|(_, c)| c.1),
                     None => frame.iter().find(|c| c.0 == least).map(|c| c.1),
                 };
-                // Costs that are not numbers leave the motion the part had.
+                // Where nothing qualifies (a cost or a motion that is not a number), the
+                // motion the part had stays.
                 chosen.push(pick.unwrap_or(frame[0].1));
             }
             Some((part, chosen))
@@ -400,6 +400,12 @@ pub(crate) fn refit_parts(
             frame[part] = t;
         }
     }
+}
+
+/// At most about [`FIT_VERTICES`] of `vertices`, evenly strided: what a fit registers.
+fn fit_sample(vertices: &[usize]) -> Vec<usize> {
+    let stride = vertices.len().div_ceil(FIT_VERTICES).max(1);
+    vertices.iter().step_by(stride).copied().collect()
 }
 
 /// The mean squared distance between `vertices` moved by `a` and by `b`.
@@ -1470,18 +1476,15 @@ mod tests {
         let spin = RigidTransform {
             rotation: UnitQuaternion::from_axis_angle(
                 &Unit::new_normalize(Vec3::z()),
-                (20.0 as Real).to_radians(),
+                Real::to_radians(20.0),
             ),
             translation: Vec3::zeros(),
         };
         let mut found = truth.clone();
         found[2] = spin;
-        let costs = |m: &RigidTransform| -> Real {
-            let motion = vec![*m; 4];
-            scene.costs(&prob, &(0..x.len()).collect::<Vec<_>>(), &motion)[2]
-                .iter()
-                .sum()
-        };
+        let all: Vec<usize> = (0..x.len()).collect();
+        let costs =
+            |m: &RigidTransform| -> Real { scene.frame_costs(&prob, &all, 2, m).iter().sum() };
         assert!(
             costs(&spin) < 1e-12,
             "the spin is invisible: {}",

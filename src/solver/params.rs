@@ -153,8 +153,9 @@ pub struct SolverParams {
     /// from 6 parts, or from 24 with 6 at the start, ends with its 3 (ARI 1.0, worst frame
     /// ≤ 0.12 %; 0.44 % with 0.5 % noise); the robot arm from 10 with its 5 (ARI 0.976,
     /// seed 1), from 24 with 6 at the start with 5, 5, 6 (ARI 1.00, 1.00, 0.99); the
-    /// dancer from 26 with 16, 17, 18 of its 13 (ARI 0.80, 0.80, 0.81, above the fixed K = 13's 0.67, 0.82, 0.69; worst frame 2.3, 2.7, 6.8 %), from
-    /// 24 with 6 at the start with 14, 19, 18 (ARI 0.84, 0.83, 0.81; 2.8, 4.8, 3.1 %).
+    /// dancer from 26 with 16, 17, 18 of its 13 (ARI 0.80, 0.80, 0.81, above the fixed
+    /// K = 13's 0.67, 0.82, 0.69; worst frame 2.3, 2.7, 6.8 %), from 24 with 6 at the
+    /// start with 14, 19, 18 (ARI 0.84, 0.83, 0.81; 2.8, 4.8, 3.1 %).
     /// With `history_refit`, after its relabelling, a part whose vertices the parts
     /// touching it along the surface carry within the noise (each vertex under whichever
     /// of their motions carries it best; the bound a split's weaker side must pass), or
@@ -188,7 +189,10 @@ pub struct SolverParams {
     /// carried vertices do not reach it; each piece of a part that the surface cuts off
     /// from the part's largest piece goes, vertex by vertex, to whichever of its part and
     /// the parts it touches carries it best. The online moves only see the window. Default
-    /// `false`; on with `"clusters": "auto"`. Measured (W=2, seeds 1–3): the dancer at
+    /// `false`; on with `"clusters": "auto"`. Where a split found no slot and the
+    /// relabelling left parts smaller than a split's side, those are dissolved and the
+    /// splits run once more, so a fixed K may end with fewer parts in use. Measured (W=2,
+    /// seeds 1–3): the dancer at
     /// K=13, worst frame 1.27 / 0.72 / 2.03 % against 1.65 / 0.87 / 2.24 %, ARI 0.94 / 0.98
     /// / 0.92 against 0.67 / 0.82 / 0.69; the robot arm at K=5, ARI 0.999 / 0.999 / 0.960
     /// against 1.000 / 1.000 / 0.707 (worst 0.96 / 0.89 / 0.58 % against 0.55 / 0.67 /

@@ -486,7 +486,7 @@ fn frame_start(
 fn velocity_step(last: &[RigidTransform], before: &[RigidTransform]) -> Vec<RigidTransform> {
     last.iter()
         .zip(before)
-        .map(|(l, b)| l.compose(&b.inverse()).compose(l))
+        .map(|(l, b)| l.extrapolate(b))
         .collect()
 }
 
@@ -849,49 +849,33 @@ fn history_refit(
     // once more (the arm at K=5, seed 3: the drop of the boom and a piece of the forearm
     // held the slot that the forearm, left with the hand, needed; the relabel gave the
     // drop to the boom and left 6 vertices).
-    if blocked {
-        let mut freed = false;
-        while let Some(small) = plan_dissolve(
+    if blocked
+        && dissolve_all(
             prob,
             model,
-            &labels_of(prob, model),
             &scene,
             &motion_of(finalized),
             limit,
             true,
-        ) {
-            events.push(PartEvent {
-                frame: last_frame,
-                part: small.part,
-                kind: PartEventKind::Merged { into: small.into },
-            });
-            dissolve(prob, model, small);
-            freed = true;
-        }
-        if freed {
-            refit(model, finalized);
-            split(model, finalized, events, &mut searched);
-            relabel(model, finalized);
-        }
+            events,
+            last_frame,
+        )
+    {
+        refit(model, finalized);
+        split(model, finalized, events, &mut searched);
+        relabel(model, finalized);
     }
-    let motion = motion_of(finalized);
     if prob.params.learn_parts {
-        while let Some(plan) = plan_dissolve(
+        dissolve_all(
             prob,
             model,
-            &labels_of(prob, model),
             &scene,
-            &motion,
+            &motion_of(finalized),
             limit,
             false,
-        ) {
-            events.push(PartEvent {
-                frame: last_frame,
-                part: plan.part,
-                kind: PartEventKind::Merged { into: plan.into },
-            });
-            dissolve(prob, model, plan);
-        }
+            events,
+            last_frame,
+        );
     }
     refit(model, finalized);
 }
@@ -957,6 +941,41 @@ fn split_over_history(
         });
     }
     false
+}
+
+/// Dissolves parts as long as [`plan_dissolve`] finds one (with `small_only`, only the
+/// parts smaller than a split's side), each a `Merged` event of the last frame. Whether
+/// any part was dissolved.
+#[allow(clippy::too_many_arguments)]
+fn dissolve_all(
+    prob: &Problem,
+    model: &mut Model,
+    scene: &HistoryScene,
+    motion: &[Vec<RigidTransform>],
+    limit: Real,
+    small_only: bool,
+    events: &mut Vec<PartEvent>,
+    last_frame: usize,
+) -> bool {
+    let mut any = false;
+    while let Some(plan) = plan_dissolve(
+        prob,
+        model,
+        &labels_of(prob, model),
+        scene,
+        motion,
+        limit,
+        small_only,
+    ) {
+        events.push(PartEvent {
+            frame: last_frame,
+            part: plan.part,
+            kind: PartEventKind::Merged { into: plan.into },
+        });
+        dissolve(prob, model, plan);
+        any = true;
+    }
+    any
 }
 
 /// Gives each of the dissolved part's vertices the part that `plan` moves it to, through

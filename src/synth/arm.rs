@@ -18,9 +18,9 @@
 //! about the vertical (from frame 6), the boom pitches its tip up about y at the column's
 //! top (from frame 25), the elbow at the drop's foot lowers the forearm about y (from
 //! frame 38) and the wrist rolls the hand about the forearm's axis (from frame 50); from
-//! frame 88 the joints turn part of the way back. No vertex moves more than 2 % of the
-//! diagonal between frames, and the parts that do not touch stay at least 0.08 apart (the
-//! diagonal is 1.36).
+//! frame 88 the joints turn back, the wrist past its rest. No vertex moves more than 2 %
+//! of the diagonal between frames, and the parts that do not touch come no closer than
+//! 0.08, as at rest (measured over every third frame; the diagonal is 1.36).
 
 use nalgebra::{UnitQuaternion, Vector3};
 

@@ -176,7 +176,9 @@ pub struct ParamsDoc {
     /// carries them clearly better, give those no motion tells apart to the part that
     /// reaches them along the surface, and the pieces of a part that the surface cuts off
     /// from its largest to the touching part that carries them best (default false; true
-    /// with `"clusters": "auto"`).
+    /// with `"clusters": "auto"`). Of a frame's motions that the data cannot tell apart it
+    /// keeps the one nearest to the motion before, carried on. Merges and the dissolving
+    /// of parts too small to fit may leave fewer than `clusters` parts in use.
     history_refit: Option<bool>,
     /// With `history_refit`: each refit of a part's motion also starts from the motions of
     /// the parts that touch it along the surface, and a motion is judged by its vertices'
