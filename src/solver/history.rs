@@ -493,13 +493,14 @@ pub(crate) fn plan_history_split(
 ) -> Option<HistorySplit> {
     let min_side = min_side(prob.x.len());
     let candidates: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
+    let members = members(labels, prob.k);
     cache.0.resize_with(prob.k, || None);
     let known = &cache.0;
     // Each part's search is independent (and chained over frames inside): in parallel.
     let searched: Vec<Searched> = candidates
         .par_iter()
         .map(|&part| {
-            let vertices: Vec<usize> = (0..prob.x.len()).filter(|v| labels[*v] == part).collect();
+            let vertices = members[part].clone();
             let parent: Vec<RigidTransform> = motion.iter().map(|m| m[part]).collect();
             if let Some(seen) = &known[part] {
                 if seen.vertices == vertices && seen.parent == parent {
