@@ -937,14 +937,31 @@ pub(crate) fn plan_absorb(
 /// above its cost under the best motion for [`relabel_vertices`] to move it: near a hinge
 /// both motions carry a vertex about equally, and the sampling decides each frame.
 const RELABEL_Z: Real = 3.0;
+/// The frames that the second test of [`relabel_vertices`] leaves out, those where the
+/// vertex's own part costs the most more: a frame or two where a part's motion slipped
+/// must not relabel its vertices.
+const RELABEL_TRIM: usize = 2;
 
 /// Moves vertices to the active part whose motion carries them best over the whole
-/// history: a vertex whose own part's motion costs more, frame by frame, than the best
-/// one's (by [`RELABEL_Z`] standard errors of the mean difference) gets its summed cost
+/// history. A vertex moves when its own part's motion costs more, frame by frame, than
+/// the best one's, by [`RELABEL_Z`] standard errors of the mean difference, or when
+/// the best motion carries it within the bound that makes a part one of its candidates
+/// in [`settle_ambiguous`] ([`AMBIGUOUS_EXCESS`] × the evidence scale² × the frames)
+/// and its own part costs more than that bound beyond the best, without the
+/// [`RELABEL_TRIM`] frames where it costs the most more. The second test is for a
+/// motion that parts from the best only late in the sequence: it differs in too few
+/// frames for the standard error, however far. On the noisy cylinder with `auto` at
+/// seed 2, a strip of the top and of the bottom along the hinges' axis (where the
+/// point-to-plane cost barely sees the bend) went to the middle with a part merged into
+/// it; the top bends from frame 11 on, and its strip cost the middle's motion up to
+/// 3 × the bound more, in the last frames alone. A moving vertex gets its summed cost
 /// under every active part's motion into its motion evidence, as the excess over its
 /// best on the scale of the limit or the sample spacing, whichever is larger, so that β
 /// follows. A split looks only at the part it splits: the dancer's pelvis, split from its
 /// left thigh, still had a third of its vertices with the torso and the right thigh.
+/// Without the guard on the best motion's cost the second test moved vertices that no
+/// motion carries (RobotExpressive *Running* at seed 2: the right arm's part took
+/// vertices of the body and its error rose from 1.6 % to 3.6 %).
 pub(crate) fn relabel_vertices(
     prob: &Problem,
     model: &mut Model,
@@ -955,6 +972,7 @@ pub(crate) fn relabel_vertices(
     limit: Real,
 ) {
     let k = prob.k;
+    let s2 = scene.evidence_scale2(limit);
     // Each vertex's best part and its summed cost there.
     let best_of = |v: usize| {
         (0..cross.parts.len())
@@ -968,7 +986,7 @@ pub(crate) fn relabel_vertices(
                 .filter(|(b, _)| *b != labels[v])
                 .map(|(b, total)| (v, b, total))
         })
-        .filter(|&(v, best, _)| {
+        .filter(|&(v, best, best_total)| {
             let under = |part: usize| -> Vec<Real> {
                 let m: Vec<RigidTransform> = motion.iter().map(|f| f[part]).collect();
                 scene
@@ -985,18 +1003,27 @@ pub(crate) fn relabel_vertices(
             let n = diff.len() as Real;
             let mean = diff.iter().sum::<Real>() / n;
             let var = diff.iter().map(|d| (d - mean).powi(2)).sum::<Real>() / (n - 1.0).max(1.0);
-            mean > 0.0 && mean * mean * n > RELABEL_Z * RELABEL_Z * var
+            let steady = mean > 0.0 && mean * mean * n > RELABEL_Z * RELABEL_Z * var;
+            // Past the bound of the settling's candidates, and the best motion carries
+            // the vertex within it.
+            let bound = AMBIGUOUS_EXCESS * s2 * n;
+            steady || (best_total <= bound && trimmed_sum(diff, RELABEL_TRIM) > bound)
         })
         .map(|(v, _, total)| (v, total))
         .collect();
     let lambda = prob.params.motion_evidence.max(1.0);
-    let s2 = scene.evidence_scale2(limit);
     for (v, best) in movers {
         let row = &mut model.evidence[v * k..(v + 1) * k];
         for (t, &part) in cross.totals.iter().zip(&cross.parts) {
             row[part] -= lambda * (t[v] - best) / (2.0 * s2);
         }
     }
+}
+
+/// The sum of `values` without its `trim` largest.
+fn trimmed_sum(mut values: Vec<Real>, trim: usize) -> Real {
+    values.sort_by(|a, b| b.total_cmp(a));
+    values.iter().skip(trim).sum()
 }
 
 /// How much more than the least a candidate motion of a part may cost in a frame, per
