@@ -1000,14 +1000,8 @@ pub(crate) fn relabel_vertices(
                 .zip(under(best))
                 .map(|(own, b)| own - b)
                 .collect();
-            let n = diff.len() as Real;
-            let mean = diff.iter().sum::<Real>() / n;
-            let var = diff.iter().map(|d| (d - mean).powi(2)).sum::<Real>() / (n - 1.0).max(1.0);
-            let steady = mean > 0.0 && mean * mean * n > RELABEL_Z * RELABEL_Z * var;
-            // Past the bound of the settling's candidates, and the best motion carries
-            // the vertex within it.
-            let bound = AMBIGUOUS_EXCESS * s2 * n;
-            steady || (best_total <= bound && trimmed_sum(diff, RELABEL_TRIM) > bound)
+            let bound = AMBIGUOUS_EXCESS * s2 * diff.len() as Real;
+            moves_vertex(diff, best_total, bound)
         })
         .map(|(v, _, total)| (v, total))
         .collect();
@@ -1018,6 +1012,17 @@ pub(crate) fn relabel_vertices(
             row[part] -= lambda * (t[v] - best) / (2.0 * s2);
         }
     }
+}
+
+/// Whether [`relabel_vertices`] moves a vertex, given per frame its cost under its own
+/// part's motion less that under the best (`diff`), its summed cost under the best
+/// (`best_total`) and the settling's ambiguity bound over the frames (`bound`).
+fn moves_vertex(diff: Vec<Real>, best_total: Real, bound: Real) -> bool {
+    let n = diff.len() as Real;
+    let mean = diff.iter().sum::<Real>() / n;
+    let var = diff.iter().map(|d| (d - mean).powi(2)).sum::<Real>() / (n - 1.0).max(1.0);
+    let steady = mean > 0.0 && mean * mean * n > RELABEL_Z * RELABEL_Z * var;
+    steady || (best_total <= bound && trimmed_sum(diff, RELABEL_TRIM) > bound)
 }
 
 /// The sum of `values` without its `trim` largest.
@@ -1571,6 +1576,32 @@ mod tests {
                 neighbours: &self.neighbours,
             }
         }
+    }
+
+    #[test]
+    fn a_vertex_moves_where_its_part_parts_from_the_best_late_but_far() {
+        let bound = 1.0;
+        let frames = |late: &[Real]| -> Vec<Real> {
+            let mut d = [0.01, -0.01].repeat(9);
+            d.extend_from_slice(late);
+            d
+        };
+        // A small excess in every frame: the standard error sees it.
+        assert!(moves_vertex(vec![0.1; 22], 5.0, bound));
+        // A large one in the last four frames alone: too few frames for the standard
+        // error, past the bound without the two largest.
+        let late = frames(&[0.5, 0.7, 1.0, 1.2]);
+        assert!(moves_vertex(late.clone(), 0.5, bound));
+        // … but not where the best motion does not carry the vertex either,
+        assert!(!moves_vertex(late, 1.5, bound));
+        // nor for a frame or two where the part's motion slipped,
+        assert!(!moves_vertex(frames(&[0.0, 0.1, 8.0, 9.0]), 0.5, bound));
+        // nor for noise about nothing.
+        assert!(!moves_vertex(
+            frames(&[0.02, -0.02, 0.01, -0.01]),
+            0.5,
+            bound
+        ));
     }
 
     #[test]
