@@ -299,6 +299,28 @@ fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
     }
 }
 
+// `"clusters": "auto"` on the cylinder with 0.5 % noise, seed 2. During the sequence a part
+// keeps only a strip along the hinges' axis, where the bend moves the surface along itself
+// and the point-to-plane cost barely sees it; the final merge gives it, whole, to the
+// middle, with the strip's vertices of the top and of the bottom. The history refit
+// relabels those that the top's or the bottom's motion carries clearly better, and gives
+// the merged part's vertices to the part that takes them (issue 6): ARI 0.913, worst soft
+// 2.15 % with neither; 0.933, 1.32 % with the relabel alone; 0.962, 0.87 % with both.
+#[test]
+fn noisy_cylinder_with_auto_gives_a_merged_strip_back_to_its_parts() {
+    let seq = cylinder(&SynthOptions {
+        seed: 2,
+        noise: 0.005,
+        ..SynthOptions::default()
+    });
+    let out = solve(&seq.mesh, &seq.frames, &auto_params(2), &mut Silent).expect("solves");
+    assert_eq!(active_parts(&out), 3);
+    let eval = evaluate(&seq, &out);
+    println!("{}", eval.table());
+    assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
+    assert_every_frame(&eval, None, 0.01);
+}
+
 // `"clusters": "auto"` on the dancer (13 parts) from its upper bound of 24, 6 in use at the
 // start. At seed 2 the history refit's splits and relabelling left 16 parts: two of them
 // straddled the elbows (28 and 42 vertices, each side carried by its neighbour's motion)

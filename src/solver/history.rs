@@ -1263,6 +1263,85 @@ pub(crate) fn plan_dissolve(
         .map(|(_, plan)| plan)
 }
 
+/// Where the vertices of `set`, a part merged whole into another, go: each to the part
+/// ([`taker`]) that takes it among those touching the set along the surface (the one it
+/// was merged into among them), by their motions where they differ and by the surface,
+/// through the set, where they do not, as [`plan_dissolve`] gives a dissolved part's
+/// vertices; but a vertex that the motion of the part it is in now carries within
+/// [`AMBIGUOUS_EXCESS`] of the best stays, and where more than half of the set would
+/// move, none does. `labels`: each vertex's part now; returns `(vertex, part)` for each
+/// vertex whose label changes. Needs the surface graph.
+pub(crate) fn plan_redistribute(
+    prob: &Problem,
+    labels: &[usize],
+    scene: &HistoryScene,
+    motion: &[Vec<RigidTransform>],
+    limit: Real,
+    set: &[usize],
+) -> Vec<(usize, usize)> {
+    let Some(graph) = Surface::of(prob) else {
+        return Vec::new();
+    };
+    let mut inside = vec![false; prob.x.len()];
+    for &v in set {
+        inside[v] = true;
+    }
+    let mut touching: Vec<usize> = set
+        .iter()
+        .flat_map(|&v| graph.around(v))
+        .filter(|u| !inside[*u])
+        .map(|u| labels[u])
+        .collect();
+    touching.sort_unstable();
+    touching.dedup();
+    if touching.len() < 2 {
+        return Vec::new();
+    }
+    let totals: Vec<Vec<Real>> = touching
+        .iter()
+        .map(|&q| {
+            let m: Vec<RigidTransform> = motion.iter().map(|f| f[q]).collect();
+            totals(&scene.costs(prob, set, &m), set.len())
+        })
+        .collect();
+    let reach: Vec<Vec<Real>> = touching
+        .iter()
+        .map(|&q| graph.distances(|v| labels[v] == q && !inside[v], |u| inside[u]))
+        .collect();
+    let ambiguous = AMBIGUOUS_EXCESS * scene.evidence_scale2(limit) * motion.len() as Real;
+    let moves: Vec<(usize, usize)> = set
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &v)| {
+            let reach: Vec<Real> = reach.iter().map(|d| d[v]).collect();
+            let cost: Vec<Real> = totals.iter().map(|t| t[i]).collect();
+            let q = taker(&reach, &cost, ambiguous, |q| {
+                (0..prob.x.len())
+                    .filter(|&u| labels[u] == touching[q] && !inside[u])
+                    .map(|u| (prob.x[u] - prob.x[v]).norm())
+                    .fold(Real::INFINITY, Real::min)
+            });
+            // The part it was merged into keeps it where its motion carries it within
+            // the ambiguity of the best: there the surface would decide, and the
+            // surface puts the boundary where the parts' other vertices are, not where
+            // the motions part (the arm with `auto`, seed 3: the whole beam of the boom,
+            // merged into the boom, gave its 133 vertices over the column to the
+            // column, ARI 0.999 → 0.896).
+            let own = touching.iter().position(|p| *p == labels[v]);
+            let best = cost.iter().copied().fold(Real::INFINITY, Real::min);
+            let keeps = own.is_some_and(|o| cost[o] - best <= ambiguous);
+            (touching[q] != labels[v] && !keeps).then_some((v, touching[q]))
+        })
+        .collect();
+    // A merged part that its neighbours would mostly take is no sliver of them: the merge
+    // stands (RobotExpressive *Running*, seed 1: the body's part, merged into the head's,
+    // went nearly all to the arms and legs, worst soft error 2.07 → 3.09 %).
+    if 2 * moves.len() > set.len() {
+        return Vec::new();
+    }
+    moves
+}
+
 /// Which of the parts touching a dissolved part takes one of its vertices (an index into
 /// them), given each one's distance to it along the surface through the dissolved part
 /// (`reach`, infinite where that does not reach it) and its summed history cost under each

@@ -14,8 +14,8 @@ use rayon::prelude::*;
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
     CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, plan_absorb,
-    plan_dissolve, plan_history_split, refit_parts, relabel_vertices, settle_ambiguous,
-    settle_strays,
+    plan_dissolve, plan_history_split, plan_redistribute, refit_parts, relabel_vertices,
+    settle_ambiguous, settle_strays,
 };
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
@@ -229,11 +229,13 @@ pub(crate) fn run(
         finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving).0);
     }
     let last = processed.last().copied().unwrap_or(0);
-    if params.learn_parts {
-        history_merges(prob, &mut model, &finalized, &mut events, last);
-    }
+    let merged = if params.learn_parts {
+        history_merges(prob, &mut model, &finalized, &mut events, last)
+    } else {
+        Vec::new()
+    };
     if params.history_refit {
-        history_refit(prob, &mut model, &mut finalized, &mut events, last);
+        history_refit(prob, &mut model, &mut finalized, &mut events, last, &merged);
     }
 
     let spatial = Spatial::compute(prob, &model);
@@ -718,19 +720,22 @@ fn accumulate_evidence(prob: &Problem, model: &mut Model, frame: &WindowFrame, g
 /// parts too small to tell from a neighbour, and pairs either of whose motions carries the
 /// other's vertices as close to the observations in every run of frames
 /// ([`plan_history_merge`]), become one, until no pair agrees. Each merge is an event of
-/// the last frame; β, and so every frame's deformed mesh, follow.
+/// the last frame; β, and so every frame's deformed mesh, follow. Returns the vertices
+/// of each part merged, for the history refit to redistribute.
 fn history_merges(
     prob: &Problem,
     model: &mut Model,
     finalized: &[Option<Finalized>],
     events: &mut Vec<PartEvent>,
     last_frame: usize,
-) {
+) -> Vec<Vec<usize>> {
     let frames = history_frames(finalized);
     let limit = history_limit(prob, model);
     let labels = labels_of(prob, model);
     let mut fit = HistoryFit::new(prob, model, &labels, &frames, HISTORY_CLIP * limit);
+    let mut merged = Vec::new();
     while let Some((into, from)) = plan_history_merge(prob, model, &fit, limit) {
+        merged.push(members_of(&labels_of(prob, model), from));
         merge(prob, model, into, from);
         fit.merge(into, from);
         events.push(PartEvent {
@@ -739,6 +744,7 @@ fn history_merges(
             kind: PartEventKind::Merged { into },
         });
     }
+    merged
 }
 
 fn history_frames(finalized: &[Option<Finalized>]) -> Vec<HistoryFrame<'_>> {
@@ -752,6 +758,11 @@ fn history_frames(finalized: &[Option<Finalized>]) -> Vec<HistoryFrame<'_>> {
             outlier_probability: &f.outlier_probability,
         })
         .collect()
+}
+
+/// The vertices labelled `part`.
+fn members_of(labels: &[usize], part: usize) -> Vec<usize> {
+    (0..labels.len()).filter(|v| labels[*v] == part).collect()
 }
 
 /// Each vertex's most likely part under the model.
@@ -774,8 +785,10 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 
 /// The refinement over the whole history ([`super::SolverParams::history_refit`]), once
 /// every frame is final: every part's motion re-estimated from its own vertices
-/// ([`refit_parts`]); the parts another part's motion carries within the noise of their
-/// own fit merged into it ([`plan_absorb`]); the splits over the history
+/// ([`refit_parts`]); the vertices of each part that the final merge merged whole
+/// (`merged`) given to the part touching them that takes them ([`plan_redistribute`]),
+/// and the parts refitted; the parts another part's motion carries within the noise of
+/// their own fit merged into it ([`plan_absorb`]); the splits over the history
 /// ([`split_over_history`]); then the vertices another part's motion carries clearly
 /// better moved to it ([`relabel_vertices`]), those that no motion tells apart and the
 /// surface cuts off from their part's vertices moved to the part that reaches them
@@ -793,6 +806,7 @@ fn history_refit(
     finalized: &mut [Option<Finalized>],
     events: &mut Vec<PartEvent>,
     last_frame: usize,
+    merged: &[Vec<usize>],
 ) {
     let indices: Vec<usize> = finalized.iter().flatten().map(|f| f.index).collect();
     let limit = history_limit(prob, model);
@@ -809,6 +823,21 @@ fn history_refit(
         );
     };
     refit(model, finalized);
+    // A part that the final merge merged whole may hold vertices that a part touching it
+    // carries clearly better: on the noisy cylinder with `auto`, parts that had kept only
+    // a strip along the hinges' axis (where the bend moves the surface along itself) took
+    // the strip's vertices of the top and of the bottom to the middle (seeds 2 and 3:
+    // worst 1.32 / 0.76 %, 0.87 / 0.70 % redistributed).
+    let motion = motion_of(finalized);
+    let mut redistributed = false;
+    for set in merged {
+        let moves = plan_redistribute(prob, &labels_of(prob, model), &scene, &motion, limit, set);
+        redistributed |= !moves.is_empty();
+        move_through_evidence(prob, model, |_| moves);
+    }
+    if redistributed {
+        refit(model, finalized);
+    }
     let labels = labels_of(prob, model);
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion_of(finalized));
     for (into, from) in plan_absorb(prob, model, &labels, cross, &scene, limit) {
