@@ -79,7 +79,7 @@ fn min_side(vertices: usize) -> usize {
 }
 
 /// Each of the `k` parts' vertices under `labels`, in order.
-fn members(labels: &[usize], k: usize) -> Vec<Vec<usize>> {
+pub(crate) fn members(labels: &[usize], k: usize) -> Vec<Vec<usize>> {
     let mut members = vec![Vec::new(); k];
     for (v, &l) in labels.iter().enumerate() {
         members[l].push(v);
@@ -1218,23 +1218,17 @@ pub(crate) fn plan_dissolve(
             if ratio > 1.0 && vertices.len() >= min_side {
                 return None;
             }
-            let reach: Vec<Vec<Real>> = touching[part]
-                .iter()
-                .map(|&q| graph.distances(|v| labels[v] == q, |u| labels[u] == part))
-                .collect();
-            let pick: Vec<usize> = vertices
-                .iter()
-                .enumerate()
-                .map(|(i, &v)| {
-                    let reach: Vec<Real> = reach.iter().map(|d| d[v]).collect();
-                    taker(&reach, &totals[i], ambiguous, |q| {
-                        members[touching[part][q]]
-                            .iter()
-                            .map(|&u| (prob.x[u] - prob.x[v]).norm())
-                            .fold(Real::INFINITY, Real::min)
-                    })
-                })
-                .collect();
+            let inside: Vec<bool> = labels.iter().map(|l| *l == part).collect();
+            let pick = takers(
+                prob,
+                &graph,
+                labels,
+                &members,
+                (vertices, &inside),
+                &touching[part],
+                &totals,
+                ambiguous,
+            );
             let mut taken = vec![0usize; others.len()];
             for &q in &pick {
                 taken[q] += 1;
@@ -1297,30 +1291,33 @@ pub(crate) fn plan_redistribute(
     if touching.len() < 2 {
         return Vec::new();
     }
-    let totals: Vec<Vec<Real>> = touching
+    // `cost[i][q]`: vertex i's summed cost under the q-th touching part's motion.
+    let by_part: Vec<Vec<Real>> = touching
         .iter()
         .map(|&q| {
             let m: Vec<RigidTransform> = motion.iter().map(|f| f[q]).collect();
             totals(&scene.costs(prob, set, &m), set.len())
         })
         .collect();
-    let reach: Vec<Vec<Real>> = touching
-        .iter()
-        .map(|&q| graph.distances(|v| labels[v] == q && !inside[v], |u| inside[u]))
+    let cost: Vec<Vec<Real>> = (0..set.len())
+        .map(|i| by_part.iter().map(|t| t[i]).collect())
         .collect();
     let ambiguous = AMBIGUOUS_EXCESS * scene.evidence_scale2(limit) * motion.len() as Real;
+    let pick = takers(
+        prob,
+        &graph,
+        labels,
+        &members(labels, prob.k),
+        (set, &inside),
+        &touching,
+        &cost,
+        ambiguous,
+    );
     let moves: Vec<(usize, usize)> = set
         .iter()
-        .enumerate()
-        .filter_map(|(i, &v)| {
-            let reach: Vec<Real> = reach.iter().map(|d| d[v]).collect();
-            let cost: Vec<Real> = totals.iter().map(|t| t[i]).collect();
-            let q = taker(&reach, &cost, ambiguous, |q| {
-                (0..prob.x.len())
-                    .filter(|&u| labels[u] == touching[q] && !inside[u])
-                    .map(|u| (prob.x[u] - prob.x[v]).norm())
-                    .fold(Real::INFINITY, Real::min)
-            });
+        .zip(pick)
+        .zip(&cost)
+        .filter_map(|((&v, q), cost)| {
             // The part it was merged into keeps it where its motion carries it within
             // the ambiguity of the best: there the surface would decide, and the
             // surface puts the boundary where the parts' other vertices are, not where
@@ -1340,6 +1337,42 @@ pub(crate) fn plan_redistribute(
         return Vec::new();
     }
     moves
+}
+
+/// For each of `vertices` (the vertices `inside` marks), the part of `touching` that takes
+/// it ([`taker`], an index into `touching`): by its summed history cost under each
+/// (`cost[i][q]`), its distance to each along the surface through `inside`, and where none
+/// reaches it, its distance to each part's nearest vertex outside. What [`plan_dissolve`]
+/// and [`plan_redistribute`] share.
+#[allow(clippy::too_many_arguments)]
+fn takers(
+    prob: &Problem,
+    graph: &Surface,
+    labels: &[usize],
+    members: &[Vec<usize>],
+    (vertices, inside): (&[usize], &[bool]),
+    touching: &[usize],
+    cost: &[Vec<Real>],
+    ambiguous: Real,
+) -> Vec<usize> {
+    let reach: Vec<Vec<Real>> = touching
+        .iter()
+        .map(|&q| graph.distances(|v| labels[v] == q && !inside[v], |u| inside[u]))
+        .collect();
+    vertices
+        .iter()
+        .zip(cost)
+        .map(|(&v, cost)| {
+            let reach: Vec<Real> = reach.iter().map(|d| d[v]).collect();
+            taker(&reach, cost, ambiguous, |q| {
+                members[touching[q]]
+                    .iter()
+                    .filter(|&&u| !inside[u])
+                    .map(|&u| (prob.x[u] - prob.x[v]).norm())
+                    .fold(Real::INFINITY, Real::min)
+            })
+        })
+        .collect()
 }
 
 /// Which of the parts touching a dissolved part takes one of its vertices (an index into

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
-    CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, plan_absorb,
+    CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, members, plan_absorb,
     plan_dissolve, plan_history_split, plan_redistribute, refit_parts, relabel_vertices,
     settle_ambiguous, settle_strays,
 };
@@ -735,7 +735,7 @@ fn history_merges(
     let mut fit = HistoryFit::new(prob, model, &labels, &frames, HISTORY_CLIP * limit);
     let mut merged = Vec::new();
     while let Some((into, from)) = plan_history_merge(prob, model, &fit, limit) {
-        merged.push(members_of(&labels_of(prob, model), from));
+        merged.push(members(&labels_of(prob, model), prob.k).swap_remove(from));
         merge(prob, model, into, from);
         fit.merge(into, from);
         events.push(PartEvent {
@@ -758,11 +758,6 @@ fn history_frames(finalized: &[Option<Finalized>]) -> Vec<HistoryFrame<'_>> {
             outlier_probability: &f.outlier_probability,
         })
         .collect()
-}
-
-/// The vertices labelled `part`.
-fn members_of(labels: &[usize], part: usize) -> Vec<usize> {
-    (0..labels.len()).filter(|v| labels[*v] == part).collect()
 }
 
 /// Each vertex's most likely part under the model.
