@@ -305,7 +305,10 @@ fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
 // middle, with the strip's vertices of the top and of the bottom. The history refit
 // relabels those that the top's or the bottom's motion carries clearly better, and gives
 // the merged part's vertices to the part that takes them (issue 6): ARI 0.913, worst soft
-// 2.15 % with neither; 0.933, 1.32 % with the relabel alone; 0.962, 0.87 % with both.
+// 2.15 % with neither; 0.933, 1.32 % with the relabel alone; 0.962, 0.87 % with both. The
+// strip's vertices near the joints, carried by both sides' motions, go where the strip's
+// own vertices that one side alone carries are nearer, and β follows sharply: 0.991, 0.39 %,
+// the cylinder's bar (ARI ≥ 0.98, every frame ≤ 0.5 %).
 #[test]
 fn noisy_cylinder_with_auto_gives_a_merged_strip_back_to_its_parts() {
     let seq = cylinder(&SynthOptions {
@@ -317,8 +320,8 @@ fn noisy_cylinder_with_auto_gives_a_merged_strip_back_to_its_parts() {
     assert_eq!(active_parts(&out), 3);
     let eval = evaluate(&seq, &out);
     println!("{}", eval.table());
-    assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
-    assert_every_frame(&eval, None, 0.01);
+    assert!(eval.ari >= 0.98, "ARI {}", eval.ari);
+    assert_every_frame(&eval, None, 0.005);
 }
 
 // `"clusters": "auto"` on the dancer (13 parts) from its upper bound of 24, 6 in use at the

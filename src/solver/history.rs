@@ -248,7 +248,7 @@ impl<'a> HistoryScene<'a> {
 /// unexplained: each observation's squared distance (clipped) to the nearest vertex of
 /// any part, this one moved by the candidate and the others as they were. The vertices'
 /// cost alone is satisfied wherever the part lands on observed surface, another part's
-/// included.
+/// included. `only`: the parts to refit (where `Some`), the others keep their motion.
 pub(crate) fn refit_parts(
     prob: &Problem,
     model: &Model,
@@ -256,6 +256,7 @@ pub(crate) fn refit_parts(
     scene: &HistoryScene,
     motion: &mut [&mut Vec<RigidTransform>],
     limit: Real,
+    only: Option<&[bool]>,
 ) {
     let parts: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
     let cover = prob.params.coverage_refit;
@@ -303,6 +304,7 @@ pub(crate) fn refit_parts(
     };
     let refits: Vec<(usize, Vec<RigidTransform>)> = parts
         .par_iter()
+        .filter(|&&part| only.is_none_or(|o| o[part]))
         .filter_map(|&part| {
             let vertices = &members[part];
             if vertices.len() < MIN_SIDE {
@@ -1262,9 +1264,10 @@ pub(crate) fn plan_dissolve(
 /// was merged into among them), by their motions where they differ and by the surface,
 /// through the set, where they do not, as [`plan_dissolve`] gives a dissolved part's
 /// vertices; but a vertex that the motion of the part it is in now carries within
-/// [`AMBIGUOUS_EXCESS`] of the best stays, and where more than half of the set would
-/// move, none does. `labels`: each vertex's part now; returns `(vertex, part)` for each
-/// vertex whose label changes. Needs the surface graph.
+/// [`AMBIGUOUS_EXCESS`] of the best moves only where the surface within the set takes it
+/// to another part ([`nearer_in_set`]), and where more than half of the set would move
+/// by the motions, none does. `labels`: each vertex's part now; returns `(vertex, part)`
+/// for each vertex whose label changes. Needs the surface graph.
 pub(crate) fn plan_redistribute(
     prob: &Problem,
     labels: &[usize],
@@ -1313,30 +1316,93 @@ pub(crate) fn plan_redistribute(
         &cost,
         ambiguous,
     );
-    let moves: Vec<(usize, usize)> = set
+    // Each vertex's candidates: the touching parts that carry it within the ambiguity of
+    // the best.
+    let candidates: Vec<Vec<usize>> = cost
         .iter()
-        .zip(pick)
-        .zip(&cost)
-        .filter_map(|((&v, q), cost)| {
-            // The part it was merged into keeps it where its motion carries it within
-            // the ambiguity of the best: there the surface would decide, and the
-            // surface puts the boundary where the parts' other vertices are, not where
-            // the motions part (the arm with `auto`, seed 3: the whole beam of the boom,
-            // merged into the boom, gave its 133 vertices over the column to the
-            // column, ARI 0.999 → 0.896).
-            let own = touching.iter().position(|p| *p == labels[v]);
-            let best = cost.iter().copied().fold(Real::INFINITY, Real::min);
-            let keeps = own.is_some_and(|o| cost[o] - best <= ambiguous);
-            (touching[q] != labels[v] && !keeps).then_some((v, touching[q]))
+        .map(|c| {
+            let best = c.iter().copied().fold(Real::INFINITY, Real::min);
+            (0..touching.len())
+                .filter(|q| c[*q] - best <= ambiguous)
+                .collect()
         })
         .collect();
-    // A merged part that its neighbours would mostly take is no sliver of them: the merge
-    // stands (RobotExpressive *Running*, seed 1: the body's part, merged into the head's,
-    // went nearly all to the arms and legs, worst soft error 2.07 → 3.09 %).
-    if 2 * moves.len() > set.len() {
+    let own: Vec<Option<usize>> = set
+        .iter()
+        .map(|&v| touching.iter().position(|p| *p == labels[v]))
+        .collect();
+    let by_surface = nearer_in_set(&graph, set, &candidates, &own, touching.len());
+    // `(vertex, part, by motion)`.
+    let moves: Vec<(usize, usize, bool)> = set
+        .iter()
+        .enumerate()
+        .filter_map(
+            |(i, &v)| match own[i].filter(|o| candidates[i].contains(o)) {
+                // The part it is in carries it within the ambiguity of the best: there the
+                // motions cannot decide, and the surface outside the set would put the
+                // boundary where the parts' other vertices are, not where the motions part
+                // (the arm with `auto`, seed 3: the whole beam of the boom, merged into the
+                // boom, gave its 133 vertices over the column to the column, ARI 0.999 →
+                // 0.896). The surface within the set may move it ([`nearer_in_set`]).
+                Some(_) => by_surface[i].map(|r| (v, touching[r], false)),
+                None => (touching[pick[i]] != labels[v]).then_some((v, touching[pick[i]], true)),
+            },
+        )
+        .collect();
+    // A merged part that its neighbours' motions would mostly take is no sliver of them:
+    // the merge stands (RobotExpressive *Running*, seed 1: the body's part, merged into
+    // the head's, went nearly all to the arms and legs, worst soft error 2.07 → 3.09 %).
+    // What the surface within the set moves does not count: the cylinder's strip is more
+    // than half the top's and the bottom's.
+    let by_motion = moves.iter().filter(|m| m.2).count();
+    if 2 * by_motion > set.len() {
         return Vec::new();
     }
-    moves
+    moves.into_iter().map(|(v, q, _)| (v, q)).collect()
+}
+
+/// For each vertex of `set` that its part (`own`, an index into the parts) carries within
+/// the ambiguity of the best (`candidates`, per vertex, the parts that do), the other
+/// candidate, if any, whose anchors in the set are nearer along the surface than its own
+/// part's: the anchors of a part are the set's vertices of which it is the only candidate,
+/// and a path from them goes only through the set's vertices of which it is a candidate;
+/// of equal distances the lower part wins. The noisy cylinder's strip along the hinges'
+/// axis, merged whole into the middle, reaches from the bottom to the top, and near the
+/// joints both sides' motions carry it: its vertices there go to the side whose anchors in
+/// the strip are nearer (`auto`, seed 2: worst soft error 0.87 → 0.57 %, ARI 0.962 →
+/// 0.991), where a part that has no anchor in the set (the column under the arm's beam)
+/// takes nothing.
+fn nearer_in_set(
+    graph: &Surface,
+    set: &[usize],
+    candidates: &[Vec<usize>],
+    own: &[Option<usize>],
+    parts: usize,
+) -> Vec<Option<usize>> {
+    let mut position = vec![usize::MAX; graph.x.len()];
+    for (i, &v) in set.iter().enumerate() {
+        position[v] = i;
+    }
+    let of = |v: usize| candidates.get(position[v]);
+    let anchored: Vec<Vec<Real>> = (0..parts)
+        .map(|q| {
+            graph.distances(
+                |v| of(v).is_some_and(|c| c == &[q]),
+                |u| of(u).is_some_and(|c| c.contains(&q)),
+            )
+        })
+        .collect();
+    set.iter()
+        .zip(candidates)
+        .zip(own)
+        .map(|((&v, c), own)| {
+            let o = own.filter(|o| c.contains(o))?;
+            c.iter()
+                .copied()
+                .min_by(|a, b| anchored[*a][v].total_cmp(&anchored[*b][v]).then(a.cmp(b)))
+                .filter(|r| anchored[*r][v] < anchored[o][v])
+        })
+        .collect()
 }
 
 /// For each of `vertices` (the vertices `inside` marks), the part of `touching` that takes
@@ -1643,6 +1709,7 @@ mod tests {
             &scene,
             &mut motion.iter_mut().collect::<Vec<_>>(),
             limit,
+            None,
         );
         let p = Vec3::new(1.0, 0.0, 0.7);
         for (f, t) in truth.iter().enumerate() {
@@ -1770,6 +1837,56 @@ mod tests {
         assert_eq!(
             nearest_anchor(&graph, &six, &candidates, 2),
             vec![(3, 0), (4, 0)]
+        );
+    }
+
+    #[test]
+    fn an_ambiguous_vertex_of_a_merged_set_goes_to_the_nearer_anchor_in_the_set() {
+        let fixture = PathAndEdge::new();
+        let graph = fixture.graph();
+        // The set is 1–8, in part 1. Only part 0 carries 1 and 2, only part 1 carries 6;
+        // either carries 3–5 and 7; part 2 carries 8 alone or with part 1.
+        let set: Vec<usize> = (1..9).collect();
+        let candidates: Vec<Vec<usize>> = vec![
+            vec![0],
+            vec![0],
+            vec![0, 1],
+            vec![0, 1],
+            vec![0, 1],
+            vec![1],
+            vec![1, 2],
+            vec![2],
+        ];
+        let own = vec![Some(1); 8];
+        // 3 is nearer to part 0's anchors (2) than to part 1's (6); 4 is halfway and stays,
+        // 5 is nearer to its own part's; 7 is next to both 6 and 8 and stays. Vertices
+        // whose part is no candidate (1, 2 and 8) are not this rule's.
+        assert_eq!(
+            nearer_in_set(&graph, &set, &candidates, &own, 3),
+            vec![None, None, Some(0), None, None, None, None, None]
+        );
+        // Where part 1 carries 6 no better than part 2, its anchor is gone: part 0's anchors
+        // reach 3–5 first, part 2's 6 and 7.
+        let mut shared = candidates.clone();
+        shared[5] = vec![1, 2];
+        assert_eq!(
+            nearer_in_set(&graph, &set, &shared, &own, 3),
+            vec![
+                None,
+                None,
+                Some(0),
+                Some(0),
+                Some(0),
+                Some(2),
+                Some(2),
+                None
+            ]
+        );
+        // A part with no anchor in the set takes nothing, however near it is outside.
+        let candidates: Vec<Vec<usize>> = vec![vec![1], vec![1], vec![0, 1], vec![0, 1]];
+        assert_eq!(
+            nearer_in_set(&graph, &[0, 1, 2, 3], &candidates, &[Some(1); 4], 2),
+            vec![None; 4]
         );
     }
 

@@ -807,7 +807,8 @@ fn history_refit(
     let limit = history_limit(prob, model);
     let clip = HISTORY_CLIP * limit;
     let scene = HistoryScene::new(prob, &indices, clip);
-    let refit = |model: &Model, finalized: &mut [Option<Finalized>]| {
+    // `only`: the parts to refit, all of them where `None`.
+    let refit = |model: &Model, finalized: &mut [Option<Finalized>], only: Option<&[bool]>| {
         refit_parts(
             prob,
             model,
@@ -815,23 +816,30 @@ fn history_refit(
             &scene,
             &mut final_motion(finalized),
             limit,
+            only,
         );
     };
-    refit(model, finalized);
+    refit(model, finalized, None);
     // A part that the final merge merged whole may hold vertices that a part touching it
     // carries clearly better: on the noisy cylinder with `auto`, parts that had kept only
     // a strip along the hinges' axis (where the bend moves the surface along itself) took
     // the strip's vertices of the top and of the bottom to the middle (seeds 2 and 3:
-    // worst 1.32 / 0.76 %, 0.87 / 0.70 % redistributed).
+    // worst 1.32 / 0.76 % before, 0.39 / 0.42 % redistributed).
     let motion = motion_of(finalized);
-    let mut redistributed = false;
+    // The parts that gave or took vertices; only they are refitted (all of them, refitted
+    // once more, sent the dancer's left arm 11–15 % off in frames 119–123 at seed 2).
+    let mut changed = vec![false; prob.k];
     for set in merged {
-        let moves = plan_redistribute(prob, &labels_of(prob, model), &scene, &motion, limit, set);
-        redistributed |= !moves.is_empty();
-        move_through_evidence(prob, model, |_| moves);
+        let labels = labels_of(prob, model);
+        let moves = plan_redistribute(prob, &labels, &scene, &motion, limit, set);
+        for &(v, q) in &moves {
+            changed[labels[v]] = true;
+            changed[q] = true;
+        }
+        move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |_| moves);
     }
-    if redistributed {
-        refit(model, finalized);
+    if changed.contains(&true) {
+        refit(model, finalized, Some(&changed));
     }
     let labels = labels_of(prob, model);
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion_of(finalized));
@@ -885,7 +893,7 @@ fn history_refit(
             last_frame,
         )
     {
-        refit(model, finalized);
+        refit(model, finalized, None);
         split(model, finalized, events, &mut searched);
         relabel(model, finalized);
     }
@@ -901,7 +909,7 @@ fn history_refit(
             last_frame,
         );
     }
-    refit(model, finalized);
+    refit(model, finalized, None);
 }
 
 /// The history refit's splits ([`plan_history_split`]) into a free slot, or into one the
@@ -1005,13 +1013,19 @@ fn dissolve_all(
 /// Gives each of the dissolved part's vertices the part that `plan` moves it to, through
 /// its motion evidence as [`move_through_evidence`] does, and retires the part.
 fn dissolve(prob: &Problem, model: &mut Model, plan: Dissolve) {
-    move_through_evidence(prob, model, |_| plan.moves);
+    move_through_evidence(prob, model, SETTLE_MARGIN, |_| plan.moves);
     model.retire(plan.part);
 }
 
 /// How much more likely, in log, a vertex that [`settle_ambiguous`] or [`settle_strays`]
 /// moves is made to be in its new part than in its old one.
 const SETTLE_MARGIN: Real = 2.0;
+/// The same for a vertex of a part merged whole that [`plan_redistribute`] gives to
+/// another part: the merge had decided it whole, so β follows the redistribution
+/// sharply. At [`SETTLE_MARGIN`] the old part kept about a tenth of β on the moved
+/// vertices of the noisy cylinder's strip, and the blend of the two motions cost soft
+/// error (`auto`, seed 2: 0.57 % against 0.39 %, the hard error 0.28 % either way).
+const REDISTRIBUTE_MARGIN: Real = 5.0;
 
 /// Moves each vertex that [`settle_ambiguous`] gives another part there, then each that
 /// [`settle_strays`] gives another part on the labels that result
@@ -1023,19 +1037,22 @@ fn settle(
     cross: &CrossCosts,
     limit: Real,
 ) {
-    move_through_evidence(prob, model, |labels| {
+    move_through_evidence(prob, model, SETTLE_MARGIN, |labels| {
         settle_ambiguous(prob, labels, scene, cross, limit)
     });
     // On the labels the settling left.
-    move_through_evidence(prob, model, |labels| settle_strays(prob, labels, cross));
+    move_through_evidence(prob, model, SETTLE_MARGIN, |labels| {
+        settle_strays(prob, labels, cross)
+    });
 }
 
 /// Gives each vertex the part `plan` (on the current labels, argmax β) moves it to,
 /// through its motion evidence: the log ratio of β between its part and the new one, and
-/// [`SETTLE_MARGIN`] more.
+/// `margin` more.
 fn move_through_evidence(
     prob: &Problem,
     model: &mut Model,
+    margin: Real,
     plan: impl FnOnce(&[usize]) -> Vec<(usize, usize)>,
 ) {
     let k = prob.k;
@@ -1044,7 +1061,7 @@ fn move_through_evidence(
     for (v, part) in plan(&labels) {
         let row = spatial.beta_row(v, k);
         let gap = row[labels[v]].ln() - row[part].max(Real::MIN_POSITIVE).ln();
-        model.evidence[v * k + part] += gap + SETTLE_MARGIN;
+        model.evidence[v * k + part] += gap + margin;
     }
 }
 
