@@ -331,7 +331,8 @@ fn noisy_cylinder_with_auto_gives_a_merged_strip_back_to_its_parts() {
 // carry within the noise are dissolved into them (issue 6): 14 parts (ARI 0.972, worst
 // soft 1.74 %; without dissolving 16 parts, ARI 0.968, worst 3.05 %). Since the history
 // refit also tries each frame from the motion before carried on, 13 parts (ARI 0.967,
-// worst 0.89 %).
+// worst 0.89 %). Since the vertices of the parts absorbed whole go to the parts that take
+// them, ARI 0.985 (worst 0.92 %).
 #[test]
 fn dancer_learns_its_count_within_one_with_auto() {
     let seq = dancer_sequence(2);
@@ -343,5 +344,5 @@ fn dancer_learns_its_count_within_one_with_auto() {
     assert!((12..=14).contains(&active), "{active} parts");
     assert_eq!(eval.first_failure(), None);
     assert_every_frame(&eval, None, 0.03);
-    assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
+    assert!(eval.ari >= 0.98, "ARI {}", eval.ari);
 }

@@ -783,7 +783,8 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 /// ([`refit_parts`]); the vertices of each part that the final merge merged whole
 /// (`merged`) given to the part touching them that takes them ([`plan_redistribute`]),
 /// and the parts refitted; the parts another part's motion carries within the noise of
-/// their own fit merged into it ([`plan_absorb`]); the splits over the history
+/// their own fit merged into it ([`plan_absorb`]), their vertices redistributed in the
+/// same way; the splits over the history
 /// ([`split_over_history`]); then the vertices another part's motion carries clearly
 /// better moved to it ([`relabel_vertices`]), those that no motion tells apart and the
 /// surface cuts off from their part's vertices moved to the part that reaches them
@@ -825,31 +826,30 @@ fn history_refit(
     // a strip along the hinges' axis (where the bend moves the surface along itself) took
     // the strip's vertices of the top and of the bottom to the middle (seeds 2 and 3:
     // worst 1.32 / 0.76 % before, 0.39 / 0.42 % redistributed).
-    let motion = motion_of(finalized);
-    // The parts that gave or took vertices; only they are refitted (all of them, refitted
-    // once more, sent the dancer's left arm 11–15 % off in frames 119–123 at seed 2).
-    let mut changed = vec![false; prob.k];
-    for set in merged {
-        let labels = labels_of(prob, model);
-        let moves = plan_redistribute(prob, &labels, &scene, &motion, limit, set);
-        for &(v, q) in &moves {
-            changed[labels[v]] = true;
-            changed[q] = true;
-        }
-        move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |_| moves);
-    }
+    // Only the parts that gave or took vertices are refitted (all of them, refitted once
+    // more, sent the dancer's left arm 11–15 % off in frames 119–123 at seed 2).
+    let changed = redistribute(prob, model, &scene, &motion_of(finalized), limit, merged);
     if changed.contains(&true) {
         refit(model, finalized, Some(&changed));
     }
     let labels = labels_of(prob, model);
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion_of(finalized));
+    let mut absorbed: Vec<Vec<usize>> = Vec::new();
     for (into, from) in plan_absorb(prob, model, &labels, cross, &scene, limit) {
+        absorbed.push(members(&labels_of(prob, model), prob.k)[from].clone());
         merge(prob, model, into, from);
         events.push(PartEvent {
             frame: last_frame,
             part: from,
             kind: PartEventKind::Merged { into },
         });
+    }
+    // The same for the parts absorbed whole: on the dancer with `auto`, 13 / 13 / 13 parts
+    // at seeds 1–3 (13 / 13 / 14 without), ARI 0.980 / 0.985 / 0.995 (0.980 / 0.966 /
+    // 0.971), worst soft error 0.58 / 0.92 / 0.97 % (0.56 / 0.89 / 1.19 %).
+    let changed = redistribute(prob, model, &scene, &motion_of(finalized), limit, &absorbed);
+    if changed.contains(&true) {
+        refit(model, finalized, Some(&changed));
     }
     let mut searched = SplitCache::default();
     let split = |model: &mut Model,
@@ -910,6 +910,30 @@ fn history_refit(
         );
     }
     refit(model, finalized, None);
+}
+
+/// Gives the vertices of each part merged whole (`sets`) to the parts touching them that
+/// take them ([`plan_redistribute`], under `motion`); returns which parts gave or took
+/// vertices.
+fn redistribute(
+    prob: &Problem,
+    model: &mut Model,
+    scene: &HistoryScene,
+    motion: &[Vec<RigidTransform>],
+    limit: Real,
+    sets: &[Vec<usize>],
+) -> Vec<bool> {
+    let mut changed = vec![false; prob.k];
+    for set in sets {
+        let labels = labels_of(prob, model);
+        let moves = plan_redistribute(prob, &labels, scene, motion, limit, set);
+        for &(v, q) in &moves {
+            changed[labels[v]] = true;
+            changed[q] = true;
+        }
+        move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |_| moves);
+    }
+    changed
 }
 
 /// The history refit's splits ([`plan_history_split`]) into a free slot, or into one the
