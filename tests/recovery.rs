@@ -332,7 +332,7 @@ fn noisy_cylinder_with_auto_gives_a_merged_strip_back_to_its_parts() {
 // soft 1.74 %; without dissolving 16 parts, ARI 0.968, worst 3.05 %). Since the history
 // refit also tries each frame from the motion before carried on, 13 parts (ARI 0.967,
 // worst 0.89 %). Since the vertices of the parts absorbed whole go to the parts that take
-// them, ARI 0.985 (worst 0.92 %).
+// them, ARI 0.985 (worst 0.92 %); since the parts are refitted in turn, 0.989 (0.56 %).
 #[test]
 fn dancer_learns_its_count_within_one_with_auto() {
     let seq = dancer_sequence(2);

@@ -248,7 +248,9 @@ impl<'a> HistoryScene<'a> {
 /// unexplained: each observation's squared distance (clipped) to the nearest vertex of
 /// any part, this one moved by the candidate and the others as they were. The vertices'
 /// cost alone is satisfied wherever the part lands on observed surface, another part's
-/// included. `only`: the parts to refit (where `Some`), the others keep their motion.
+/// included. With it the parts are refitted in turn, the largest first, each against the
+/// others as refitted so far. `only`: the parts to refit (where `Some`), the others keep
+/// their motion.
 pub(crate) fn refit_parts(
     prob: &Problem,
     model: &Model,
@@ -267,135 +269,183 @@ pub(crate) fn refit_parts(
     };
     let members = members(labels, prob.k);
     let frozen: Vec<Vec<RigidTransform>> = motion.iter().map(|m| m.to_vec()).collect();
-    // Per frame and observation, as the parts are: the squared distance (clipped) to the
-    // nearest part's vertices, that part, and the distance to the second nearest part's.
-    let nearest: Vec<Vec<(Real, usize, Real)>> = if cover {
-        scene
-            .frames
-            .par_iter()
-            .zip(&frozen)
-            .map(|(targets, m)| {
-                let mut best = vec![(scene.clip2, usize::MAX, scene.clip2); targets.points.len()];
-                for &q in &parts {
-                    if members[q].is_empty() {
-                        continue;
-                    }
-                    let moved: Vec<Vec3> =
-                        members[q].iter().map(|&v| m[q].apply(&prob.x[v])).collect();
+    let refit_one = |part: usize,
+                     frozen: &[Vec<RigidTransform>],
+                     nearest: &[Vec<(Real, usize, Real)>]|
+     -> Option<Vec<RigidTransform>> {
+        let vertices = &members[part];
+        if vertices.len() < MIN_SIDE {
+            return None;
+        }
+        let of = |q: usize| -> Vec<RigidTransform> { frozen.iter().map(|m| m[q]).collect() };
+        let old = of(part);
+        // Frame f's cost under `t`.
+        let total_at = |f: usize, t: &RigidTransform| -> Real {
+            let c: Real = scene.frame_costs(prob, vertices, f, t).iter().sum();
+            let targets = &scene.frames[f];
+            if !cover || targets.points.is_empty() {
+                return c;
+            }
+            let moved: Vec<Vec3> = vertices.iter().map(|&v| t.apply(&prob.x[v])).collect();
+            let mine = Targets::new(&moved);
+            let uncovered: Real = targets
+                .points
+                .iter()
+                .zip(&nearest[f])
+                .map(|(o, &(d1, q1, d2))| {
+                    let other = if q1 == part { d2 } else { d1 };
+                    let d = mine
+                        .tree
+                        .nearest_one::<SquaredEuclidean>(&as_array(o))
+                        .distance;
+                    other.min(d)
+                })
+                .sum();
+            c + uncovered
+        };
+        let total = |m: &[RigidTransform]| -> Vec<Real> {
+            (0..m.len())
+                .into_par_iter()
+                .map(|f| total_at(f, &m[f]))
+                .collect()
+        };
+        // Per frame, every candidate motion with its cost: the old one first.
+        let mut candidates: Vec<Vec<(Real, RigidTransform)>> = total(&old)
+            .into_iter()
+            .zip(&old)
+            .map(|(c, t)| vec![(c, *t)])
+            .collect();
+        for parent in std::iter::once(part).chain(adjacent[part].iter().copied()) {
+            let new = scene.fit(prob, vertices, &of(parent));
+            for ((frame, t), c) in candidates.iter_mut().zip(&new).zip(total(&new)) {
+                frame.push((c, *t));
+            }
+        }
+        let sample = fit_sample(vertices);
+        let margin = TIED_EXCESS * scale2 * vertices.len() as Real;
+        let mut chosen: Vec<RigidTransform> = Vec::with_capacity(candidates.len());
+        for (f, frame) in candidates.iter_mut().enumerate() {
+            // The frame before's motion, carried on at the speed it came with, and
+            // refined by ICP: the motion that a part symmetric about an axis keeps
+            // where the data cannot see it turn.
+            let predicted = match chosen.as_slice() {
+                [.., a, b] => Some(b.extrapolate(a)),
+                [b] => Some(*b),
+                [] => None,
+            };
+            // Only where the cost sees what the part leaves uncovered: the vertices'
+            // cost alone is blind to a part sliding along the observed surface, and
+            // the prediction slid (the dancer at K=13, seeds 1–3: worst 2.38 / 1.00 /
+            // 2.42 % against 1.10 / 0.67 / 2.08 %).
+            let targets = &scene.frames[f];
+            if let Some(t) = predicted
+                .filter(|_| cover && !targets.points.is_empty())
+                .and_then(|p| best_fit(prob, &sample, targets, &[p], ICP_ITERATIONS))
+            {
+                frame.push((total_at(f, &t), t));
+            }
+            let least = frame.iter().map(|c| c.0).fold(Real::INFINITY, Real::min);
+            let pick = match predicted.as_ref() {
+                // Of the candidates the data cannot tell apart, the one nearest to the
+                // prediction.
+                Some(prediction) => frame
+                    .iter()
+                    .filter(|c| c.0 <= least + margin)
+                    .map(|c| (displacement(prob, &sample, prediction, &c.1), c))
+                    .filter(|(d, _)| !d.is_nan())
+                    .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.0.total_cmp(&b.1.0)))
+                    .map(|(_, c)| c.1),
+                None => frame.iter().find(|c| c.0 == least).map(|c| c.1),
+            };
+            // Where nothing qualifies (a cost or a motion that is not a number), the
+            // motion the part had stays.
+            chosen.push(pick.unwrap_or(frame[0].1));
+        }
+        Some(chosen)
+    };
+    if cover {
+        // In turn, the largest part first, each against the others as refitted so far: in
+        // parallel, against the others as they were, two wrong neighbours kept each other
+        // wrong, each rewarded for covering the observations the other left (the dancer
+        // with `auto`, seed 2: the left upper arm and forearm 11–15 % off in frames
+        // 119–123 after one more refit).
+        // Per frame, each observation's squared distance (clipped) to part q's vertices
+        // under `m`.
+        let column = |q: usize, m: &[Vec<RigidTransform>]| -> Vec<Vec<Real>> {
+            scene
+                .frames
+                .par_iter()
+                .zip(m)
+                .map(|(targets, mf)| {
+                    let moved: Vec<Vec3> = members[q]
+                        .iter()
+                        .map(|&v| mf[q].apply(&prob.x[v]))
+                        .collect();
                     let t = Targets::new(&moved);
-                    for (o, b) in targets.points.iter().zip(best.iter_mut()) {
-                        let d = t
-                            .tree
-                            .nearest_one::<SquaredEuclidean>(&as_array(o))
-                            .distance
-                            .min(scene.clip2);
-                        if d < b.0 {
-                            *b = (d, q, b.0);
-                        } else if d < b.2 {
-                            b.2 = d;
+                    targets
+                        .points
+                        .iter()
+                        .map(|o| {
+                            t.tree
+                                .nearest_one::<SquaredEuclidean>(&as_array(o))
+                                .distance
+                                .min(scene.clip2)
+                        })
+                        .collect()
+                })
+                .collect()
+        };
+        let mut current = frozen.clone();
+        let mut columns: Vec<Option<Vec<Vec<Real>>>> = (0..prob.k)
+            .map(|q| (parts.contains(&q) && !members[q].is_empty()).then(|| column(q, &current)))
+            .collect();
+        let mut order: Vec<usize> = parts
+            .iter()
+            .copied()
+            .filter(|&p| only.is_none_or(|o| o[p]))
+            .collect();
+        order.sort_by_key(|&p| (std::cmp::Reverse(members[p].len()), p));
+        for part in order {
+            // Per frame and observation, as the parts are now: the squared distance
+            // (clipped) to the nearest part's vertices, that part, and the distance to the
+            // second nearest part's.
+            let nearest: Vec<Vec<(Real, usize, Real)>> = (0..scene.frames.len())
+                .into_par_iter()
+                .map(|f| {
+                    let n = scene.frames[f].points.len();
+                    let mut best = vec![(scene.clip2, usize::MAX, scene.clip2); n];
+                    for &q in &parts {
+                        let Some(c) = &columns[q] else { continue };
+                        for (b, &d) in best.iter_mut().zip(&c[f]) {
+                            if d < b.0 {
+                                *b = (d, q, b.0);
+                            } else if d < b.2 {
+                                b.2 = d;
+                            }
                         }
                     }
+                    best
+                })
+                .collect();
+            if let Some(chosen) = refit_one(part, &current, &nearest) {
+                for (frame, t) in current.iter_mut().zip(chosen) {
+                    frame[part] = t;
                 }
-                best
-            })
-            .collect()
-    } else {
-        Vec::new()
-    };
+                if columns[part].is_some() {
+                    columns[part] = Some(column(part, &current));
+                }
+            }
+        }
+        for (frame, c) in motion.iter_mut().zip(current) {
+            **frame = c;
+        }
+        return;
+    }
+    // Without the coverage a part's choice does not depend on the others' motions.
     let refits: Vec<(usize, Vec<RigidTransform>)> = parts
         .par_iter()
         .filter(|&&part| only.is_none_or(|o| o[part]))
-        .filter_map(|&part| {
-            let vertices = &members[part];
-            if vertices.len() < MIN_SIDE {
-                return None;
-            }
-            let of = |q: usize| -> Vec<RigidTransform> { frozen.iter().map(|m| m[q]).collect() };
-            let old = of(part);
-            // Frame f's cost under `t`.
-            let total_at = |f: usize, t: &RigidTransform| -> Real {
-                let c: Real = scene.frame_costs(prob, vertices, f, t).iter().sum();
-                let targets = &scene.frames[f];
-                if !cover || targets.points.is_empty() {
-                    return c;
-                }
-                let moved: Vec<Vec3> = vertices.iter().map(|&v| t.apply(&prob.x[v])).collect();
-                let mine = Targets::new(&moved);
-                let uncovered: Real = targets
-                    .points
-                    .iter()
-                    .zip(&nearest[f])
-                    .map(|(o, &(d1, q1, d2))| {
-                        let other = if q1 == part { d2 } else { d1 };
-                        let d = mine
-                            .tree
-                            .nearest_one::<SquaredEuclidean>(&as_array(o))
-                            .distance;
-                        other.min(d)
-                    })
-                    .sum();
-                c + uncovered
-            };
-            let total = |m: &[RigidTransform]| -> Vec<Real> {
-                (0..m.len())
-                    .into_par_iter()
-                    .map(|f| total_at(f, &m[f]))
-                    .collect()
-            };
-            // Per frame, every candidate motion with its cost: the old one first.
-            let mut candidates: Vec<Vec<(Real, RigidTransform)>> = total(&old)
-                .into_iter()
-                .zip(&old)
-                .map(|(c, t)| vec![(c, *t)])
-                .collect();
-            for parent in std::iter::once(part).chain(adjacent[part].iter().copied()) {
-                let new = scene.fit(prob, vertices, &of(parent));
-                for ((frame, t), c) in candidates.iter_mut().zip(&new).zip(total(&new)) {
-                    frame.push((c, *t));
-                }
-            }
-            let sample = fit_sample(vertices);
-            let margin = TIED_EXCESS * scale2 * vertices.len() as Real;
-            let mut chosen: Vec<RigidTransform> = Vec::with_capacity(candidates.len());
-            for (f, frame) in candidates.iter_mut().enumerate() {
-                // The frame before's motion, carried on at the speed it came with, and
-                // refined by ICP: the motion that a part symmetric about an axis keeps
-                // where the data cannot see it turn.
-                let predicted = match chosen.as_slice() {
-                    [.., a, b] => Some(b.extrapolate(a)),
-                    [b] => Some(*b),
-                    [] => None,
-                };
-                // Only where the cost sees what the part leaves uncovered: the vertices'
-                // cost alone is blind to a part sliding along the observed surface, and
-                // the prediction slid (the dancer at K=13, seeds 1–3: worst 2.38 / 1.00 /
-                // 2.42 % against 1.10 / 0.67 / 2.08 %).
-                let targets = &scene.frames[f];
-                if let Some(t) = predicted
-                    .filter(|_| cover && !targets.points.is_empty())
-                    .and_then(|p| best_fit(prob, &sample, targets, &[p], ICP_ITERATIONS))
-                {
-                    frame.push((total_at(f, &t), t));
-                }
-                let least = frame.iter().map(|c| c.0).fold(Real::INFINITY, Real::min);
-                let pick = match predicted.as_ref() {
-                    // Of the candidates the data cannot tell apart, the one nearest to the
-                    // prediction.
-                    Some(prediction) => frame
-                        .iter()
-                        .filter(|c| c.0 <= least + margin)
-                        .map(|c| (displacement(prob, &sample, prediction, &c.1), c))
-                        .filter(|(d, _)| !d.is_nan())
-                        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.0.total_cmp(&b.1.0)))
-                        .map(|(_, c)| c.1),
-                    None => frame.iter().find(|c| c.0 == least).map(|c| c.1),
-                };
-                // Where nothing qualifies (a cost or a motion that is not a number), the
-                // motion the part had stays.
-                chosen.push(pick.unwrap_or(frame[0].1));
-            }
-            Some((part, chosen))
-        })
+        .filter_map(|&part| refit_one(part, &frozen, &[]).map(|c| (part, c)))
         .collect();
     for (part, chosen) in refits {
         for (frame, t) in motion.iter_mut().zip(chosen) {

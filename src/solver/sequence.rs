@@ -827,7 +827,8 @@ fn history_refit(
     // the strip's vertices of the top and of the bottom to the middle (seeds 2 and 3:
     // worst 1.32 / 0.76 % before, 0.39 / 0.42 % redistributed).
     // Only the parts that gave or took vertices are refitted (all of them, refitted once
-    // more, sent the dancer's left arm 11–15 % off in frames 119–123 at seed 2).
+    // more side by side, sent the dancer's left arm 11–15 % off in frames 119–123 at seed
+    // 2).
     let changed = redistribute(prob, model, &scene, &motion_of(finalized), limit, merged);
     if changed.contains(&true) {
         refit(model, finalized, Some(&changed));
