@@ -395,7 +395,7 @@ pub(crate) fn refit_parts(
                 })
                 .collect()
         };
-        let mut current = frozen.clone();
+        let mut current = frozen;
         let mut columns: Vec<Option<Vec<Vec<Real>>>> = (0..prob.k)
             .map(|q| (parts.contains(&q) && !members[q].is_empty()).then(|| column(q, &current)))
             .collect();
@@ -431,9 +431,8 @@ pub(crate) fn refit_parts(
                 for (frame, t) in current.iter_mut().zip(chosen) {
                     frame[part] = t;
                 }
-                if columns[part].is_some() {
-                    columns[part] = Some(column(part, &current));
-                }
+                // A part refitted has vertices, so it has a column.
+                columns[part] = Some(column(part, &current));
             }
         }
         for (frame, c) in motion.iter_mut().zip(current) {

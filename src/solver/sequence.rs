@@ -837,7 +837,7 @@ fn history_refit(
     let cross = CrossCosts::new(prob, model, &labels, &scene, &motion_of(finalized));
     let mut absorbed: Vec<Vec<usize>> = Vec::new();
     for (into, from) in plan_absorb(prob, model, &labels, cross, &scene, limit) {
-        absorbed.push(members(&labels_of(prob, model), prob.k)[from].clone());
+        absorbed.push(members(&labels_of(prob, model), prob.k).swap_remove(from));
         merge(prob, model, into, from);
         events.push(PartEvent {
             frame: last_frame,
