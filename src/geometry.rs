@@ -175,6 +175,21 @@ impl RigidTransform {
         self.compose(&before.inverse()).compose(self)
     }
 
+    /// The transform halfway between this one and `other`: the rotation halfway along the
+    /// shorter arc (`other`'s where nalgebra's slerp gives none), and `about` carried to
+    /// the midpoint of where the two carry it.
+    pub fn halfway(&self, other: &RigidTransform, about: &Vec3) -> Self {
+        let rotation = self
+            .rotation
+            .try_slerp(&other.rotation, 0.5, 1e-12)
+            .unwrap_or(other.rotation);
+        let at = (self.apply(about) + other.apply(about)) * 0.5;
+        Self {
+            rotation,
+            translation: at - rotation * about,
+        }
+    }
+
     /// The rotation as a unit quaternion `[x, y, z, w]` (glTF order).
     pub fn quaternion_xyzw(&self) -> [Real; 4] {
         let q = self.rotation.quaternion();
@@ -203,5 +218,23 @@ mod tests {
         let p = Vec3::new(0.2, 0.4, -0.7);
         let back = t.inverse().compose(&t).apply(&p);
         assert!((back - p).norm() < 1e-12);
+    }
+
+    #[test]
+    fn halfway_turns_half_the_angle_about_the_point_it_carries_to_the_midpoint() {
+        let about = Vec3::new(2.0, 0.0, 0.0);
+        // A turn about the vertical through `about` that also rises with the angle.
+        let turn = |degrees: Real| {
+            let rotation = UnitQuaternion::from_axis_angle(&Vec3::z_axis(), degrees.to_radians());
+            RigidTransform {
+                rotation,
+                translation: about - rotation * about + Vec3::new(0.0, 0.0, degrees / 10.0),
+            }
+        };
+        let half = turn(10.0).halfway(&turn(50.0), &about);
+        let expected = turn(30.0);
+        for p in [about, Vec3::new(0.0, 1.0, -1.0), Vec3::new(-3.0, 2.0, 0.5)] {
+            assert!((half.apply(&p) - expected.apply(&p)).norm() < 1e-12);
+        }
     }
 }

@@ -169,6 +169,29 @@ impl<'a> HistoryScene<'a> {
             .collect()
     }
 
+    /// Each of frame `f`'s observations' squared distance (clipped) to the nearest of
+    /// `vertices` moved by `t`.
+    fn observation_distances(
+        &self,
+        prob: &Problem,
+        vertices: &[usize],
+        f: usize,
+        t: &RigidTransform,
+    ) -> Vec<Real> {
+        let moved: Vec<Vec3> = vertices.iter().map(|&v| t.apply(&prob.x[v])).collect();
+        let mine = Targets::new(&moved);
+        self.frames[f]
+            .points
+            .iter()
+            .map(|o| {
+                mine.tree
+                    .nearest_one::<SquaredEuclidean>(&as_array(o))
+                    .distance
+                    .min(self.clip2)
+            })
+            .collect()
+    }
+
     /// The bound, in limit², that a side of `count` of the mesh's `vertices` vertices must
     /// pass against the other side's motion: [`FIT_NOISE_POINTS`] over its observations a
     /// frame, between [`WEAK_EXCESS`] and 1 (a small side's own motion fits its samples).
@@ -249,7 +272,9 @@ impl<'a> HistoryScene<'a> {
 /// any part, this one moved by the candidate and the others as they were. The vertices'
 /// cost alone is satisfied wherever the part lands on observed surface, another part's
 /// included. With it the parts are refitted in turn, the largest first, each against the
-/// others as refitted so far. `only`: the parts to refit (where `Some`), the others keep
+/// others as refitted so far, and then the parts that jump out and back in a frame are
+/// settled halfway between the frames on both sides where that costs about the same
+/// ([`settle_jumps`]). `only`: the parts to refit (where `Some`), the others keep
 /// their motion.
 pub(crate) fn refit_parts(
     prob: &Problem,
@@ -372,31 +397,13 @@ pub(crate) fn refit_parts(
         // Per frame, each observation's squared distance (clipped) to part q's vertices
         // under `m`.
         let column = |q: usize, m: &[Vec<RigidTransform>]| -> Vec<Vec<Real>> {
-            scene
-                .frames
-                .par_iter()
-                .zip(m)
-                .map(|(targets, mf)| {
-                    let moved: Vec<Vec3> = members[q]
-                        .iter()
-                        .map(|&v| mf[q].apply(&prob.x[v]))
-                        .collect();
-                    let t = Targets::new(&moved);
-                    targets
-                        .points
-                        .iter()
-                        .map(|o| {
-                            t.tree
-                                .nearest_one::<SquaredEuclidean>(&as_array(o))
-                                .distance
-                                .min(scene.clip2)
-                        })
-                        .collect()
-                })
+            (0..scene.frames.len())
+                .into_par_iter()
+                .map(|f| scene.observation_distances(prob, &members[q], f, &m[f][q]))
                 .collect()
         };
         let mut current = frozen;
-        let mut columns: Vec<Option<Vec<Vec<Real>>>> = (0..prob.k)
+        let mut columns: Vec<Column> = (0..prob.k)
             .map(|q| (parts.contains(&q) && !members[q].is_empty()).then(|| column(q, &current)))
             .collect();
         let mut order: Vec<usize> = parts
@@ -435,6 +442,14 @@ pub(crate) fn refit_parts(
                 columns[part] = Some(column(part, &current));
             }
         }
+        settle_jumps(
+            prob,
+            scene,
+            &members,
+            &parts,
+            (&mut current, &mut columns),
+            scale2,
+        );
         for (frame, c) in motion.iter_mut().zip(current) {
             **frame = c;
         }
@@ -451,6 +466,153 @@ pub(crate) fn refit_parts(
             frame[part] = t;
         }
     }
+}
+
+/// A part's [`HistoryScene::observation_distances`] in every frame under its motion
+/// (`None` for a part without vertices).
+type Column = Option<Vec<Vec<Real>>>;
+
+/// How many times farther than the frames on both sides are apart a part's motion in a
+/// frame must be from halfway between them (mean squared displacement of its vertices)
+/// for [`refit_parts`] to take it for a jump out and back ([`spike_at`]), and how much
+/// nearer to halfway a replacement must be.
+const SPIKE_RATIO: Real = 4.0;
+
+/// The least displacement from halfway, in units of the evidence scale²
+/// ([`HistoryScene::evidence_scale2`]), that counts as a jump (ten times the scale, root
+/// mean square): below it the small parts' motions jitter (the dancer's, 30 to 60 scale²
+/// out and back). At 25 the dancer with `auto` at seed 3 ended with 14 parts instead of
+/// 13 (worst frame 1.17 % against 0.99 %) and Fox *Run* at seed 2 rose from 7.84 to
+/// 8.13 %.
+const SPIKE_FLOOR: Real = 100.0;
+
+/// How much more than the jumps the parts settled halfway may cost their frame, per
+/// vertex and in units of the evidence scale²: where the frames on both sides agree, a
+/// motion out and back in one frame is the less likely even where it costs a little
+/// less. Tried part by part inside the refit's choice, 0.1 ([`AMBIGUOUS_EXCESS`]) sent
+/// the dancer with `auto` at seed 2 from 0.56 to 0.90 %.
+const SPIKE_EXCESS: Real = 0.05;
+
+/// Whether `chosen[f]` jumps out and back: its displacement (mean squared, over
+/// `sample`) from halfway between `chosen[f - 1]` and `chosen[f + 1]` is more than
+/// [`SPIKE_RATIO`] times theirs from each other and at least [`SPIKE_FLOOR`] × `scale2`.
+/// The halfway motion (about the sample's centre) and the displacement, where it does.
+fn spike_at(
+    prob: &Problem,
+    sample: &[usize],
+    chosen: &[RigidTransform],
+    f: usize,
+    scale2: Real,
+) -> Option<(RigidTransform, Real)> {
+    let (before, after) = (chosen.get(f.checked_sub(1)?)?, chosen.get(f + 1)?);
+    let centre = sample.iter().map(|&v| prob.x[v]).sum::<Vec3>() / sample.len().max(1) as Real;
+    let halfway = before.halfway(after, &centre);
+    let spike = displacement(prob, sample, &halfway, &chosen[f]);
+    let apart = displacement(prob, sample, before, after);
+    (spike > (SPIKE_RATIO * apart).max(SPIKE_FLOOR * scale2)).then_some((halfway, spike))
+}
+
+/// After [`refit_parts`] in turn, the parts that jump out and back in a frame
+/// ([`spike_at`]) moved together to halfway between the frames on both sides, refined by
+/// ICP where that stays far nearer to halfway than the jump, where the frame then costs
+/// them within [`SPIKE_EXCESS`] of what it cost ([`joint_frame_cost`]). Together: two
+/// touching parts that jump in the same frame cover each other's observations, so that
+/// neither costs less halfway alone (the dancer's right upper arm and forearm through
+/// files at seed 3, 15–17 % off in frame 152). Frame by frame, from the second to the one
+/// before the last; `current` holds every frame's motions, `columns` each part's
+/// [`HistoryScene::observation_distances`] per frame, both updated.
+fn settle_jumps(
+    prob: &Problem,
+    scene: &HistoryScene,
+    members: &[Vec<usize>],
+    parts: &[usize],
+    (current, columns): (&mut [Vec<RigidTransform>], &mut [Column]),
+    scale2: Real,
+) {
+    let eligible: Vec<usize> = parts
+        .iter()
+        .copied()
+        .filter(|&q| members[q].len() >= MIN_SIDE)
+        .collect();
+    let samples: Vec<Vec<usize>> = members.iter().map(|m| fit_sample(m)).collect();
+    for f in 1..current.len().saturating_sub(1) {
+        let targets = &scene.frames[f];
+        if targets.points.is_empty() {
+            continue;
+        }
+        // Each part that jumps, with its motion halfway.
+        let jumps: Vec<(usize, RigidTransform, Real)> = eligible
+            .iter()
+            .filter_map(|&q| {
+                let around: Vec<RigidTransform> =
+                    current[f - 1..=f + 1].iter().map(|m| m[q]).collect();
+                spike_at(prob, &samples[q], &around, 1, scale2).map(|(h, d)| (q, h, d))
+            })
+            .collect();
+        if jumps.is_empty() {
+            continue;
+        }
+        let settled: Vec<(usize, RigidTransform)> = jumps
+            .iter()
+            .map(|&(q, halfway, jump)| {
+                let refined = best_fit(prob, &samples[q], targets, &[halfway], ICP_ITERATIONS)
+                    .filter(|t| displacement(prob, &samples[q], &halfway, t) * SPIKE_RATIO < jump);
+                (q, refined.unwrap_or(halfway))
+            })
+            .collect();
+        let now: Vec<(usize, RigidTransform)> =
+            jumps.iter().map(|&(q, ..)| (q, current[f][q])).collect();
+        let vertices: usize = jumps.iter().map(|&(q, ..)| members[q].len()).sum();
+        let allowed = SPIKE_EXCESS * scale2 * vertices as Real;
+        let cost = |changed: &[(usize, RigidTransform)]| {
+            joint_frame_cost(prob, scene, members, (parts, columns), f, changed)
+        };
+        if cost(&settled) <= cost(&now) + allowed {
+            for (q, t) in settled {
+                current[f][q] = t;
+                if let Some(c) = columns[q].as_mut() {
+                    c[f] = scene.observation_distances(prob, &members[q], f, &t);
+                }
+            }
+        }
+    }
+}
+
+/// Frame `f`'s cost of the parts in `changed` under their motions: their vertices' cost
+/// ([`HistoryScene::frame_costs`]) plus each observation's squared distance (clipped) to
+/// the nearest part, those in `changed` moved by their motions, the other `parts` as
+/// their `columns` have them.
+fn joint_frame_cost(
+    prob: &Problem,
+    scene: &HistoryScene,
+    members: &[Vec<usize>],
+    (parts, columns): (&[usize], &[Column]),
+    f: usize,
+    changed: &[(usize, RigidTransform)],
+) -> Real {
+    let vertices: Real = changed
+        .iter()
+        .map(|(q, t)| {
+            scene
+                .frame_costs(prob, &members[*q], f, t)
+                .iter()
+                .sum::<Real>()
+        })
+        .sum();
+    let distances: Vec<Vec<Real>> = changed
+        .iter()
+        .map(|(q, t)| scene.observation_distances(prob, &members[*q], f, t))
+        .collect();
+    let all: Vec<&Vec<Real>> = parts
+        .iter()
+        .filter(|q| !changed.iter().any(|c| c.0 == **q))
+        .filter_map(|&q| columns[q].as_ref().map(|c| &c[f]))
+        .chain(&distances)
+        .collect();
+    let uncovered: Real = (0..scene.frames[f].points.len())
+        .map(|o| all.iter().map(|d| d[o]).fold(scene.clip2, Real::min))
+        .sum();
+    vertices + uncovered
 }
 
 /// At most about [`FIT_VERTICES`] of `vertices`, evenly strided: what a fit registers.
@@ -1764,6 +1926,111 @@ mod tests {
         for (f, t) in truth.iter().enumerate() {
             let error = (motion[f][0].apply(&p) - t.apply(&p)).norm();
             assert!(error < 1e-6, "frame {f}: {error}");
+        }
+    }
+
+    #[test]
+    fn a_motion_out_and_back_in_one_frame_is_a_spike_a_fast_or_small_one_is_not() {
+        let (x, triangles) = tube();
+        let frames = vec![
+            Frame {
+                time: 0.0,
+                points: x.clone(),
+            };
+            2
+        ];
+        let params = SolverParams::default();
+        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let sample: Vec<usize> = (0..x.len()).collect();
+        let along = |step: Real, jump: Vec3| -> Vec<RigidTransform> {
+            (0..5)
+                .map(|f| RigidTransform {
+                    rotation: UnitQuaternion::identity(),
+                    translation: Vec3::new(step * f as Real, 0.0, 0.0)
+                        + if f == 2 { jump } else { Vec3::zeros() },
+                })
+                .collect()
+        };
+        let scale2 = 1e-4;
+        let jumped = along(0.1, Vec3::new(0.0, 1.0, 0.0));
+        let (halfway, spike) = spike_at(&prob, &sample, &jumped, 2, scale2).expect("a spike");
+        assert!((halfway.translation - Vec3::new(0.2, 0.0, 0.0)).norm() < 1e-12);
+        assert!((spike - 1.0).abs() < 1e-9, "{spike}");
+        for f in [0, 1, 3, 4] {
+            assert!(
+                spike_at(&prob, &sample, &jumped, f, scale2).is_none(),
+                "frame {f}"
+            );
+        }
+        // Fast but steady: every frame halfway between the frames beside it.
+        let fast = along(1.0, Vec3::zeros());
+        assert!((0..5).all(|f| spike_at(&prob, &sample, &fast, f, scale2).is_none()));
+        // Out and back by 5 × the scale: 25 scale², under SPIKE_FLOOR; at a scale a third
+        // as large, 225.
+        let jitter = along(0.0, Vec3::new(0.0, 0.05, 0.0));
+        assert!(spike_at(&prob, &sample, &jitter, 2, scale2).is_none());
+        assert!(spike_at(&prob, &sample, &jitter, 2, scale2 / 9.0).is_some());
+    }
+
+    #[test]
+    fn a_jump_out_and_back_settles_halfway_unless_the_frame_shows_it() {
+        // The tube moves by 0.1 along x a frame; its motion as found jumps by 5 along y in
+        // frame 2 (25 against SPIKE_FLOOR × the evidence scale², 12). Observed at its
+        // vertices where it is (the jump goes back) or, the second time, where the jump
+        // put it (the jump stays).
+        let (x, triangles) = tube();
+        let at = |f: usize| RigidTransform {
+            rotation: UnitQuaternion::identity(),
+            translation: Vec3::new(0.1 * f as Real, if f == 2 { 5.0 } else { 0.0 }, 0.0),
+        };
+        let truth: Vec<RigidTransform> = (0..5)
+            .map(|f| RigidTransform {
+                translation: Vec3::new(0.1 * f as Real, 0.0, 0.0),
+                ..at(f)
+            })
+            .collect();
+        let params = SolverParams {
+            clusters: 1,
+            history_refit: true,
+            coverage_refit: true,
+            ..SolverParams::default()
+        };
+        let all: Vec<usize> = (0..x.len()).collect();
+        for (observed, expected) in [(&truth, truth[2]), (&(0..5).map(at).collect(), at(2))] {
+            let frames: Vec<Frame> = observed
+                .iter()
+                .enumerate()
+                .map(|(i, t)| Frame {
+                    time: i as Real,
+                    points: x.iter().map(|p| t.apply(p)).collect(),
+                })
+                .collect();
+            let prob = Problem::new(&x, &triangles, &frames, &params);
+            let limit = 0.01 * prob.diag;
+            let scene = HistoryScene::new(&prob, &[0, 1, 2, 3, 4], 2.5 * limit);
+            let mut current: Vec<Vec<RigidTransform>> = (0..5).map(|f| vec![at(f)]).collect();
+            let mut columns = vec![Some(
+                (0..5)
+                    .map(|f| scene.observation_distances(&prob, &all, f, &current[f][0]))
+                    .collect::<Vec<_>>(),
+            )];
+            let members = vec![all.clone()];
+            let scale2 = scene.evidence_scale2(limit);
+            settle_jumps(
+                &prob,
+                &scene,
+                &members,
+                &[0],
+                (&mut current, &mut columns),
+                scale2,
+            );
+            for f in 0..5 {
+                let want = if f == 2 { expected } else { at(f) };
+                let error = (current[f][0].translation - want.translation).norm();
+                assert!(error < 1e-6, "frame {f}: {error}");
+            }
+            let column = &columns[0].as_ref().unwrap()[2];
+            assert!(column.iter().all(|d| *d < 1e-9), "frame 2's column follows");
         }
     }
 

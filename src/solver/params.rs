@@ -230,7 +230,10 @@ pub struct SolverParams {
     /// 3.75 %; Fox *Run* 3.21 / 8.21 / 1.87 % against 2.61 / 8.89 / 1.93 %, CesiumMan 2.35
     /// / 3.83 / 2.66 % against 2.11 / 3.21 / 2.43 %, and the arm, which now splits the
     /// hand's edge off at seeds 1 and 2, 1.01 / 1.02 / 0.92 % against 0.57 / 0.91 / 0.72
-    /// %.
+    /// %. With the second term, too, the parts that jump out and back in one frame, where
+    /// the frames on both sides agree, are settled halfway between them where the frame
+    /// costs about the same: with `auto`, CesiumMan at seed 3 4.61 → 2.42 %, Fox *Walk*
+    /// at seed 2 2.02 → 1.50 %, the dancer through files at seed 3 4.56 → 1.16 %.
     pub coverage_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample
