@@ -311,20 +311,11 @@ pub(crate) fn refit_parts(
             if !cover || targets.points.is_empty() {
                 return c;
             }
-            let moved: Vec<Vec3> = vertices.iter().map(|&v| t.apply(&prob.x[v])).collect();
-            let mine = Targets::new(&moved);
-            let uncovered: Real = targets
-                .points
-                .iter()
+            let uncovered: Real = scene
+                .observation_distances(prob, vertices, f, t)
+                .into_iter()
                 .zip(&nearest[f])
-                .map(|(o, &(d1, q1, d2))| {
-                    let other = if q1 == part { d2 } else { d1 };
-                    let d = mine
-                        .tree
-                        .nearest_one::<SquaredEuclidean>(&as_array(o))
-                        .distance;
-                    other.min(d)
-                })
+                .map(|(d, &(d1, q1, d2))| d.min(if q1 == part { d2 } else { d1 }))
                 .sum();
             c + uncovered
         };
@@ -1838,6 +1829,28 @@ mod tests {
     use crate::solver::SolverParams;
     use crate::solver::sequence::initial_model;
 
+    /// One frame per motion, observed at the vertices `x` moved by it, a time unit apart.
+    fn observed_at_vertices(x: &[Vec3], motions: &[RigidTransform]) -> Vec<Frame> {
+        motions
+            .iter()
+            .enumerate()
+            .map(|(i, t)| Frame {
+                time: i as Real,
+                points: x.iter().map(|p| t.apply(p)).collect(),
+            })
+            .collect()
+    }
+
+    /// One part, refitted over the history with the coverage.
+    fn one_part_covered() -> SolverParams {
+        SolverParams {
+            clusters: 1,
+            history_refit: true,
+            coverage_refit: true,
+            ..SolverParams::default()
+        }
+    }
+
     /// An open tube about z: six rings of 18 vertices (20° apart), 0.35 apart, radius 1.
     fn tube() -> (Vec<Vec3>, Vec<[u32; 3]>) {
         let (rings, around) = (6u32, 18u32);
@@ -1877,20 +1890,8 @@ mod tests {
             .into_iter()
             .chain([shift])
             .collect::<Vec<_>>();
-        let frames: Vec<Frame> = truth
-            .iter()
-            .enumerate()
-            .map(|(i, t)| Frame {
-                time: i as Real,
-                points: x.iter().map(|p| t.apply(p)).collect(),
-            })
-            .collect();
-        let params = SolverParams {
-            clusters: 1,
-            history_refit: true,
-            coverage_refit: true,
-            ..SolverParams::default()
-        };
+        let frames = observed_at_vertices(&x, &truth);
+        let params = one_part_covered();
         let prob = Problem::new(&x, &triangles, &frames, &params);
         let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let limit = 0.01 * prob.diag;
@@ -1989,22 +1990,11 @@ mod tests {
                 ..at(f)
             })
             .collect();
-        let params = SolverParams {
-            clusters: 1,
-            history_refit: true,
-            coverage_refit: true,
-            ..SolverParams::default()
-        };
+        let params = one_part_covered();
         let all: Vec<usize> = (0..x.len()).collect();
-        for (observed, expected) in [(&truth, truth[2]), (&(0..5).map(at).collect(), at(2))] {
-            let frames: Vec<Frame> = observed
-                .iter()
-                .enumerate()
-                .map(|(i, t)| Frame {
-                    time: i as Real,
-                    points: x.iter().map(|p| t.apply(p)).collect(),
-                })
-                .collect();
+        let jumped: Vec<RigidTransform> = (0..5).map(at).collect();
+        for (observed, expected) in [(&truth, truth[2]), (&jumped, at(2))] {
+            let frames = observed_at_vertices(&x, observed);
             let prob = Problem::new(&x, &triangles, &frames, &params);
             let limit = 0.01 * prob.diag;
             let scene = HistoryScene::new(&prob, &[0, 1, 2, 3, 4], 2.5 * limit);
