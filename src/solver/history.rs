@@ -1338,6 +1338,200 @@ pub(crate) fn settle_strays(
     moves
 }
 
+/// How far, over the history, per frame with points and in units of the evidence scale²,
+/// the best candidate of a blended vertex must cost less than every other for
+/// [`plan_boundaries`] to give the vertex to it: the refit's tie margin.
+const BOUNDARY_EXCESS: Real = TIED_EXCESS;
+/// A vertex whose largest β is below this is blended between parts for
+/// [`plan_boundaries`] …
+const BLENDED: Real = 0.99;
+/// … and the parts with at least this much of its β are its candidates.
+const BLEND_FLOOR: Real = 1e-3;
+
+/// Per vertex, where its largest β (`beta`, row-major V × `k`) is under [`BLENDED`], the
+/// parts with at least [`BLEND_FLOOR`] of it; nothing for the others.
+pub(crate) fn blended_parts(beta: &[Real], k: usize) -> Vec<Vec<usize>> {
+    beta.chunks(k)
+        .map(|row| {
+            if row.iter().copied().fold(0.0, Real::max) < BLENDED {
+                (0..k).filter(|j| row[*j] >= BLEND_FLOOR).collect()
+            } else {
+                Vec::new()
+            }
+        })
+        .collect()
+}
+
+/// The part that carries each vertex blended between parts best when the cost sees what
+/// the vertex leaves uncovered, where that is clear. A blended vertex (`blend[v]`: the
+/// parts with at least [`BLEND_FLOOR`] of its β where its largest is under [`BLENDED`])
+/// has those parts as candidates, with its own and those of its neighbours along the
+/// surface; the vertices at its reference position go with it. Per frame, a candidate
+/// costs the vertices' own cost under its motion ([`HistoryScene::frame_costs`]) plus,
+/// for every observation within the clip of where any candidate puts them, the squared
+/// distance (clipped) to the nearest other vertex of the mesh deformed by `labels`, or
+/// to them where the candidate puts them. Returns `(vertex, part)` for each blended
+/// vertex whose best candidate costs [`BOUNDARY_EXCESS`] less than every other over the
+/// history (its own part may be the best: β then follows it sharply).
+///
+/// The vertices' own cost cannot place a vertex on the ring of a hinge: the two motions
+/// put it on observed surface either way (on the ring of one part or of the other), and
+/// only the observations that its true place leaves uncovered tell them apart. On the
+/// noisy cylinder with `auto`, seeds 1–3, the end's vertices near the joints were
+/// blended with the middle up to half and half, up to 15 % of the diagonal off in the
+/// last frames (worst soft error 0.20 / 0.39 / 0.42 %, the hard error 0.15 / 0.28 /
+/// 0.32 %). The vertices at one position go together because each copy left behind
+/// covers the place the others leave (the Fox: 1728 vertices at 290 positions). Vertices
+/// that are not blended stay: given to the best candidate too, labelled vertices moved
+/// the CesiumMan's legs where they cross, and at seed 3 a leg went 27 % off in frame 23.
+pub(crate) fn plan_boundaries(
+    prob: &Problem,
+    labels: &[usize],
+    blend: &[Vec<usize>],
+    retired: &[bool],
+    scene: &HistoryScene,
+    motion: &[Vec<RigidTransform>],
+    limit: Real,
+) -> Vec<(usize, usize)> {
+    let Some(graph) = Surface::of(prob) else {
+        return Vec::new();
+    };
+    let n = prob.x.len();
+    // The vertices at one position (a glTF seam, a flat-shaded corner) move together:
+    // each copy left behind would cover the place the others leave.
+    let mut at_position: std::collections::HashMap<[u64; 3], Vec<usize>> = Default::default();
+    for (v, p) in prob.x.iter().enumerate() {
+        at_position
+            .entry(p.map(Real::to_bits).into())
+            .or_default()
+            .push(v);
+    }
+    let mut groups: Vec<Vec<usize>> = at_position.into_values().collect();
+    groups.sort_unstable();
+    // Each group to settle with its candidates: every part its vertices, their
+    // neighbours or their blends have.
+    let settling: Vec<(Vec<usize>, Vec<usize>)> = groups
+        .into_iter()
+        .filter_map(|group| {
+            let mut candidates: Vec<usize> = group
+                .iter()
+                .flat_map(|&v| {
+                    graph
+                        .around(v)
+                        .map(|u| labels[u])
+                        .chain(blend[v].iter().copied())
+                        .chain(std::iter::once(labels[v]))
+                })
+                .filter(|p| !retired[*p])
+                .collect();
+            candidates.sort_unstable();
+            candidates.dedup();
+            let blended = group.iter().any(|v| !blend[*v].is_empty());
+            (blended && candidates.len() > 1).then_some((group, candidates))
+        })
+        .collect();
+    if settling.is_empty() {
+        return Vec::new();
+    }
+    let clip2 = scene.clip2;
+    let zero = || -> Vec<Vec<Real>> { settling.iter().map(|(_, c)| vec![0.0; c.len()]).collect() };
+    let totals = (0..scene.frames.len())
+        .into_par_iter()
+        .filter(|f| !scene.frames[*f].points.is_empty())
+        .map(|f| {
+            let targets = &scene.frames[f];
+            let deformed: Vec<Vec3> = (0..n)
+                .map(|v| motion[f][labels[v]].apply(&prob.x[v]))
+                .collect();
+            let mesh = Targets::new(&deformed);
+            settling
+                .iter()
+                .map(|(group, candidates)| {
+                    let x = prob.x[group[0]];
+                    let at: Vec<Vec3> =
+                        candidates.iter().map(|c| motion[f][*c].apply(&x)).collect();
+                    let mut near: Vec<usize> = at
+                        .iter()
+                        .flat_map(|p| {
+                            targets
+                                .tree
+                                .within_unsorted::<SquaredEuclidean>(&as_array(p), clip2)
+                                .into_iter()
+                                .map(|m| m.item as usize)
+                        })
+                        .collect();
+                    near.sort_unstable();
+                    near.dedup();
+                    // Each nearby observation with its squared distance (clipped) to the
+                    // nearest vertex outside the group.
+                    let beyond = std::num::NonZero::new(group.len() + 1).expect("not 0");
+                    let others: Vec<(Vec3, Real)> = near
+                        .iter()
+                        .map(|&o| {
+                            let q = targets.points[o];
+                            let d = mesh
+                                .tree
+                                .nearest_n::<SquaredEuclidean>(&as_array(&q), beyond)
+                                .into_iter()
+                                .find(|m| !group.contains(&(m.item as usize)))
+                                .map_or(clip2, |m| m.distance);
+                            (q, d.min(clip2))
+                        })
+                        .collect();
+                    candidates
+                        .iter()
+                        .zip(&at)
+                        .map(|(c, p)| {
+                            let own: Real = scene
+                                .frame_costs(prob, group, f, &motion[f][*c])
+                                .iter()
+                                .sum();
+                            let uncovered: Real = others
+                                .iter()
+                                .map(|(q, d)| d.min((q - p).norm_squared()))
+                                .sum();
+                            own + uncovered
+                        })
+                        .collect::<Vec<Real>>()
+                })
+                .collect::<Vec<_>>()
+        })
+        .reduce(zero, |mut a, b| {
+            for (x, y) in a.iter_mut().zip(b) {
+                for (s, t) in x.iter_mut().zip(y) {
+                    *s += t;
+                }
+            }
+            a
+        });
+    let observed = scene.frames.iter().filter(|t| !t.points.is_empty()).count();
+    let margin = BOUNDARY_EXCESS * scene.evidence_scale2(limit) * observed as Real;
+    let mut moves = Vec::new();
+    for ((group, candidates), cost) in settling.iter().zip(totals) {
+        let Some((best, least)) = cost
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(b.1).then(a.0.cmp(&b.0)))
+            .map(|(i, c)| (i, *c))
+        else {
+            continue;
+        };
+        let next = cost
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| *i != best)
+            .map(|(_, c)| *c)
+            .fold(Real::INFINITY, Real::min);
+        for &v in group.iter().filter(|v| !blend[**v].is_empty()) {
+            if next - least > margin {
+                moves.push((v, candidates[best]));
+            }
+        }
+    }
+    moves.sort_unstable();
+    moves
+}
+
 /// A part to dissolve ([`plan_dissolve`]).
 pub(crate) struct Dissolve {
     /// The part that goes.
@@ -2213,5 +2407,61 @@ mod tests {
             stray_pieces(&graph, &labels, 2),
             vec![(vec![7, 8], vec![1]), (vec![9], vec![0])]
         );
+    }
+
+    #[test]
+    fn a_blended_vertex_on_a_hinge_goes_to_the_part_whose_motion_covers_its_place() {
+        // The tube's upper three rings (part 1) bend about the x axis at the hinge between
+        // rings 2 and 3, 10° more each frame; the lower three (part 0) stand still. Each
+        // vertex is observed where its part's motion puts it. Vertex 58 (ring 3, at 80°
+        // round, far from the axis) is blended between the two parts: part 0 keeps it on
+        // observed surface too, but leaves the observation at its place uncovered.
+        let (x, triangles) = tube();
+        let hinge = Vec3::new(0.0, 0.0, 0.875);
+        let bend = |f: usize| {
+            let rotation = UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vec3::x()),
+                Real::to_radians(10.0 * f as Real),
+            );
+            RigidTransform {
+                rotation,
+                translation: hinge - rotation * hinge,
+            }
+        };
+        let truth: Vec<usize> = (0..x.len()).map(|v| usize::from(v >= 54)).collect();
+        let motion: Vec<Vec<RigidTransform>> = (0..8)
+            .map(|f| vec![RigidTransform::identity(), bend(f)])
+            .collect();
+        let frames: Vec<Frame> = motion
+            .iter()
+            .enumerate()
+            .map(|(f, m)| Frame {
+                time: f as Real,
+                points: x.iter().zip(&truth).map(|(p, j)| m[*j].apply(p)).collect(),
+            })
+            .collect();
+        let params = SolverParams {
+            clusters: 2,
+            ..one_part_covered()
+        };
+        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let limit = 0.01 * prob.diag;
+        let scene = HistoryScene::new(&prob, &(0..8).collect::<Vec<_>>(), 2.5 * limit);
+        let mut labels = truth.clone();
+        labels[58] = 0;
+        let none = vec![Vec::new(); x.len()];
+        let mut blend = none.clone();
+        blend[58] = vec![0, 1];
+        let retired = [false, false];
+        let plan = |labels: &[usize], blend: &[Vec<usize>], motion: &[Vec<RigidTransform>]| {
+            plan_boundaries(&prob, labels, blend, &retired, &scene, motion, limit)
+        };
+        // Blended, it goes to part 1 whether labelled 0 or 1; not blended, it stays.
+        assert_eq!(plan(&labels, &blend, &motion), vec![(58, 1)]);
+        assert_eq!(plan(&truth, &blend, &motion), vec![(58, 1)]);
+        assert_eq!(plan(&labels, &none, &motion), Vec::new());
+        // Without a bend the two motions are one: nothing is clear.
+        let still: Vec<Vec<RigidTransform>> = vec![vec![RigidTransform::identity(); 2]; 8];
+        assert_eq!(plan(&labels, &blend, &still), Vec::new());
     }
 }

@@ -233,7 +233,12 @@ pub struct SolverParams {
     /// %. With the second term, too, the parts that jump out and back in one frame, where
     /// the frames on both sides agree, are settled halfway between them where the frame
     /// costs about the same: with `auto`, CesiumMan at seed 3 4.61 → 2.42 %, Fox *Walk*
-    /// at seed 2 2.02 → 1.50 %, the dancer through files at seed 3 4.56 → 1.16 %.
+    /// at seed 2 2.02 → 1.50 %, the dancer through files at seed 3 4.56 → 1.16 %. Before
+    /// the last refit, the vertices blended between parts (largest β under 0.99) go
+    /// sharply to the part that carries them best where the observations they leave
+    /// uncovered show it: the noisy cylinder with `auto`, seeds 1–3, 0.20 / 0.39 / 0.42 %
+    /// → 0.15 / 0.17 / 0.22 % (K=3: 0.12 %), through files at seeds 2 / 3 0.82 / 0.43 %
+    /// → 0.59 / 0.22 %; noise-free 0.046 / 0.047 / 0.055 → 0.003 / 0.002 / 0.028 %.
     pub coverage_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample

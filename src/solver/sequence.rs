@@ -13,9 +13,9 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
-    CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, members, plan_absorb,
-    plan_dissolve, plan_history_split, plan_redistribute, refit_parts, relabel_vertices,
-    settle_ambiguous, settle_strays,
+    CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, blended_parts, members,
+    plan_absorb, plan_boundaries, plan_dissolve, plan_history_split, plan_redistribute,
+    refit_parts, relabel_vertices, settle_ambiguous, settle_strays,
 };
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
@@ -909,6 +909,15 @@ fn history_refit(
             events,
             last_frame,
         );
+    }
+    // With the coverage, the vertices blended between parts go sharply to the part that
+    // carries them best where what they leave uncovered shows it ([`plan_boundaries`]).
+    if prob.params.coverage_refit {
+        let blend = blended_parts(&Spatial::compute(prob, model).beta, prob.k);
+        let (retired, motion) = (model.retired.clone(), motion_of(finalized));
+        move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |labels| {
+            plan_boundaries(prob, labels, &blend, &retired, &scene, &motion, limit)
+        });
     }
     refit(model, finalized, None);
 }
