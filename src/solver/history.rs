@@ -1434,8 +1434,7 @@ pub(crate) fn plan_boundaries(
         return Vec::new();
     }
     let clip2 = scene.clip2;
-    let zero = || -> Vec<Vec<Real>> { settling.iter().map(|(_, c)| vec![0.0; c.len()]).collect() };
-    let totals = (0..scene.frames.len())
+    let per_frame = (0..scene.frames.len())
         .into_par_iter()
         .filter(|f| !scene.frames[*f].points.is_empty())
         .map(|f| {
@@ -1496,14 +1495,16 @@ pub(crate) fn plan_boundaries(
                 })
                 .collect::<Vec<_>>()
         })
-        .reduce(zero, |mut a, b| {
-            for (x, y) in a.iter_mut().zip(b) {
-                for (s, t) in x.iter_mut().zip(y) {
-                    *s += t;
-                }
+        .collect::<Vec<_>>();
+    // Summed in frame order, so that the result does not depend on the thread count.
+    let mut totals: Vec<Vec<Real>> = settling.iter().map(|(_, c)| vec![0.0; c.len()]).collect();
+    for frame in per_frame {
+        for (sum, costs) in totals.iter_mut().zip(frame) {
+            for (s, c) in sum.iter_mut().zip(costs) {
+                *s += c;
             }
-            a
-        });
+        }
+    }
     let observed = scene.frames.iter().filter(|t| !t.points.is_empty()).count();
     let margin = BOUNDARY_EXCESS * scene.evidence_scale2(limit) * observed as Real;
     let mut moves = Vec::new();
