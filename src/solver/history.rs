@@ -32,7 +32,7 @@ use kiddo::SquaredEuclidean;
 use rayon::prelude::*;
 
 use super::moves::{HISTORY_SPAN, TINY_PART, Targets, as_array, best_fit, divide};
-use super::state::{Model, Problem};
+use super::state::{Model, Problem, weld};
 use crate::geometry::{Real, RigidTransform, Vec3};
 
 /// The fractions of a part's vertices, nearest to its worst-fitted vertex (by the summed
@@ -1397,21 +1397,16 @@ pub(crate) fn plan_boundaries(
         return Vec::new();
     };
     let n = prob.x.len();
-    // The vertices at one position (a glTF seam, a flat-shaded corner) move together:
-    // each copy left behind would cover the place the others leave.
-    let mut at_position: std::collections::HashMap<[u64; 3], Vec<usize>> = Default::default();
-    for (v, p) in prob.x.iter().enumerate() {
-        at_position
-            .entry(p.map(Real::to_bits).into())
-            .or_default()
-            .push(v);
-    }
-    let mut groups: Vec<Vec<usize>> = at_position.into_values().collect();
-    groups.sort_unstable();
+    // The vertices at one position (a glTF seam, a flat-shaded corner), welded as the
+    // surface graph welds them, move together: each copy left behind would cover the
+    // place the others leave.
+    let groups = weld(prob.x)
+        .1
+        .into_iter()
+        .map(|g| g.into_iter().map(|v| v as usize).collect::<Vec<usize>>());
     // Each group to settle with its candidates: every part its vertices, their
     // neighbours or their blends have.
     let settling: Vec<(Vec<usize>, Vec<usize>)> = groups
-        .into_iter()
         .filter_map(|group| {
             let mut candidates: Vec<usize> = group
                 .iter()

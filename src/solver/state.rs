@@ -35,6 +35,28 @@ pub(crate) struct Problem<'a> {
     pub normals: Vec<Vec3>,
 }
 
+/// The vertices welded by position (exactly equal coordinates, as glTF splits them at
+/// seams): each vertex's node, and each node's vertices in order, the nodes numbered in
+/// order of their first vertex.
+pub(crate) fn weld(x: &[Vec3]) -> (Vec<u32>, Vec<Vec<u32>>) {
+    let mut index: std::collections::HashMap<[u64; 3], u32> = Default::default();
+    let mut members: Vec<Vec<u32>> = Vec::new();
+    let node = x
+        .iter()
+        .enumerate()
+        .map(|(v, p)| {
+            let key = [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+            let m = *index.entry(key).or_insert_with(|| {
+                members.push(Vec::new());
+                members.len() as u32 - 1
+            });
+            members[m as usize].push(v as u32);
+            m
+        })
+        .collect();
+    (node, members)
+}
+
 /// Area-weighted unit vertex normals (zero where a vertex has no area).
 fn vertex_normals(x: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
     let mut normals = vec![Vec3::zeros(); x.len()];
@@ -127,16 +149,7 @@ impl<'a> Problem<'a> {
             return self;
         }
         let n = self.x.len();
-        let mut weld: std::collections::HashMap<[u64; 3], u32> = Default::default();
-        let node: Vec<u32> = self
-            .x
-            .iter()
-            .map(|p| {
-                let key = [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
-                let next = weld.len() as u32;
-                *weld.entry(key).or_insert(next)
-            })
-            .collect();
+        let (node, members) = weld(self.x);
         let mut edges: Vec<(u32, u32)> = Vec::with_capacity(triangles.len() * 6);
         for t in triangles {
             for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
@@ -150,11 +163,6 @@ impl<'a> Problem<'a> {
         edges.sort_unstable();
         edges.dedup();
         // Node adjacency, then every vertex gets its node's neighbours' vertices.
-        let nodes = weld.len();
-        let mut members: Vec<Vec<u32>> = vec![Vec::new(); nodes];
-        for (v, &m) in node.iter().enumerate() {
-            members[m as usize].push(v as u32);
-        }
         let mut offsets = Vec::with_capacity(n + 1);
         let mut neighbours = Vec::new();
         for v in 0..n {
