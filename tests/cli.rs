@@ -94,7 +94,8 @@ fn run_learns_the_parts_with_clusters_auto_in_a_params_file() {
     std::fs::write(&params, r#"{"clusters": "auto", "window": 2, "seed": 1}"#).unwrap();
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cylinder");
     let s = |p: &Path| p.to_str().unwrap().to_owned();
-    let run = |extra: &[&str]| {
+    // `initial`: the parts in use at the start, 6 with `auto` or the bound if lower.
+    let run = |extra: &[&str], initial: usize| {
         let mut args = vec![
             "run".to_owned(),
             "--mesh".into(),
@@ -117,11 +118,20 @@ fn run_learns_the_parts_with_clusters_auto_in_a_params_file() {
             .iter()
             .filter(|p| p["status"] == "active")
             .count();
+        // The part events account for the parts learnt.
+        let events = doc["part_events"].as_array().unwrap();
+        let count = |kind: &str| events.iter().filter(|e| e["kind"] == kind).count();
+        assert!(count("merged") > 0, "{events:?}");
+        assert_eq!(
+            initial + count("split") - count("merged") - count("retired"),
+            active,
+            "{events:?}"
+        );
         (doc["clusters"].as_u64().unwrap(), active)
     };
-    assert_eq!(run(&[]), (24, 3));
+    assert_eq!(run(&[], 6), (24, 3));
     // `--clusters` under the start of `auto` bounds it too.
-    assert_eq!(run(&["--clusters", "4"]), (4, 3));
+    assert_eq!(run(&["--clusters", "4"], 4), (4, 3));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -79,6 +79,11 @@ async fn whole_flow_on_the_cylinder() {
         .sum();
     assert!((row_sum - 1.0).abs() < 1e-6, "β row sums to {row_sum}");
     assert_eq!(result["labels"].as_array().unwrap().len(), v);
+    assert!(
+        result["part_events"].is_array(),
+        "{}",
+        result["part_events"]
+    );
     let frames = result["frames"].as_array().unwrap();
     assert_eq!(frames.len(), data.frames.len());
     assert_eq!(frames[5]["index"], 5);

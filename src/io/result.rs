@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{Real, RigidTransform};
-use crate::solver::{FrameResult, PartStatus, SolverOutput};
+use crate::solver::{FrameResult, PartEvent, PartStatus, SolverOutput};
 
 /// The summary of a solver run: parts, weights β, and every frame's transforms.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,6 +25,13 @@ pub struct ResultDocument {
     pub labels: Vec<usize>,
     /// One entry per processed frame, in order.
     pub frames: Vec<FrameSummary>,
+    /// What happened to the parts, in the order it happened: `reseeded` (its weight
+    /// collapsed; re-seeded at `vertex`), `retired`, `merged` (`into` the part it had
+    /// moved with), `split` (off part `from`, taking `vertices` of its observed
+    /// vertices). `frame` is the sequence index being processed; the history passes at
+    /// the end carry the last frame's. Absent from documents written before it existed.
+    #[serde(default)]
+    pub part_events: Vec<PartEvent>,
 }
 
 /// One part's spatial model.
@@ -116,6 +123,7 @@ impl ResultDocument {
                 .collect(),
             labels: output.labels(),
             frames: output.frames.iter().map(FrameSummary::new).collect(),
+            part_events: output.events.clone(),
         }
     }
 }

@@ -51,7 +51,8 @@ pub struct PartEvent {
     pub frame: usize,
     /// The part.
     pub part: usize,
-    /// What happened.
+    /// What happened (its fields flattened into the event's: `kind`, then the kind's own).
+    #[serde(flatten)]
     pub kind: PartEventKind,
 }
 

@@ -862,7 +862,8 @@ async fn succeeded_job(state: &AppState, owner: &Owner, id: &str) -> ApiResult<J
     responses(
         (status = 200, description = "The result document: `job_id`, `vertex_count`, `clusters`, \
           `parts`, `weights` (V rows of K), `labels`, `frames` (transforms, fit statistics and the \
-          number of parts in use)",
+          number of parts in use), `part_events` (parts re-seeded, retired, merged and split, \
+          with their frames)",
          body = Object),
         (status = 404, description = "No such job", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The job has not succeeded (yet)", body = Problem, content_type = "application/problem+json"),
