@@ -83,7 +83,10 @@ pub enum PartEventKind {
     },
 }
 
-/// The result for one processed frame.
+/// The result for one processed frame. σ, α, the rms and the per-observation results
+/// are those of the frame's E-step when it left the window; with `learn_parts` or
+/// `history_refit`, of its E-step again under the final model and motions, once the
+/// passes over the whole history are done.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameResult {
     /// Index of the frame in the input sequence.
@@ -92,8 +95,7 @@ pub struct FrameResult {
     pub time: Real,
     /// `T_k^t` for every part k, reference pose → this frame.
     pub transforms: Vec<RigidTransform>,
-    /// Motion noise σ when the frame left the window (the shared σ, or the
-    /// mass-weighted RMS of σ_k).
+    /// Motion noise σ (the shared σ, or the mass-weighted RMS of σ_k).
     pub sigma: Real,
     /// Outlier rate α^t.
     pub outlier_rate: Real,

@@ -200,7 +200,12 @@ pub struct SolverParams {
     /// with `auto`, seed 1: mean 2.1 % against 2.7 %). Of a frame's candidate motions that
     /// the data cannot tell apart, the refit keeps the one nearest to the motion before
     /// carried on: the dancer at K=13 then 1.10 / 0.67 / 2.08 %, ARI 0.95 / 0.98 / 0.94; the
-    /// arm at K=5 0.999 / 0.999 / 0.966, worst 1.23 / 0.87 / 0.80 %.
+    /// arm at K=5 0.999 / 0.999 / 0.966, worst 1.23 / 0.87 / 0.80 %. Last, every
+    /// frame's motions are polished by 3 EM iterations with β fixed, each part's kept
+    /// where it moves the part's vertices less than 1 % of the diagonal, and the frame is
+    /// judged again (σ, α, rms, outliers) under the final model: the noisy cylinder with
+    /// `auto`, worst frame 0.15 / 0.17 / 0.22 % before, 0.11 / 0.11 / 0.19 %; the dancer
+    /// with 10 % outliers through files, outlier precision 0.37 before, 1.00.
     pub history_refit: bool,
     /// With `history_refit`, each refit of a part's motion over the history also starts
     /// from the motion of every part that touches it along the surface (the part's offset

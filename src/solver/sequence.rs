@@ -80,6 +80,9 @@ struct Finalized {
     index: usize,
     transforms: Vec<RigidTransform>,
     sigma: Real,
+    /// Every part's σ² when the frame left the window: what its E-step is judged with
+    /// again once the history passes changed its motions.
+    sigma2: Vec<Real>,
     alpha: Real,
     rms: Real,
     outlier_probability: Vec<Real>,
@@ -237,6 +240,9 @@ pub(crate) fn run(
     if params.history_refit {
         history_refit(prob, &mut model, &mut finalized, &mut events, last, &merged);
     }
+    if params.learn_parts || params.history_refit {
+        judge_again(prob, &model, &mut finalized);
+    }
 
     let spatial = Spatial::compute(prob, &model);
     let frames = processed
@@ -290,6 +296,68 @@ pub(crate) fn run(
         frames,
         events,
     })
+}
+
+/// EM iterations that polish every frame's motions once the history passes are done.
+const POLISH_ITERATIONS: usize = 3;
+/// The least σ, as a fraction of the diagonal, that the polish starts from: on exact
+/// data σ falls to its floor in the frame's EM, and under it motions right within a
+/// fraction of a percent leave most observations outliers (the dancer through files, 10 %
+/// outliers, seed 1: outlier precision 0.14 from the σ the frames left the window with).
+const POLISH_SIGMA: Real = 0.005;
+/// A part's polished motion is kept where it moves the part's vertices less than this
+/// fraction of the diagonal (RMS) from the one it had: EM refines what the history
+/// refit's ICP found (nearest points, a sample of the vertices) and is not let undo the
+/// refit's choices. Unbounded, Fox *Run* at seed 1 rose from 1.91 % to 2.09 %; bounded
+/// at 0.5 %, the arm's mean at seed 2 was 0.26 % (0.15 % at 1 %, 0.33 % unpolished).
+const POLISH_REACH: Real = 0.01;
+
+/// Judges every final frame again under the final model, after [`POLISH_ITERATIONS`] EM
+/// iterations on its motions with β fixed (each part's kept within [`POLISH_REACH`]).
+/// The passes over the whole history (merges, splits, refits) changed the parts, β and
+/// the motions after the frame left the window; its outlier probabilities, matches, rms
+/// and σ were those of the model it left with. The EM starts from the σ² the frame left
+/// the window with, or [`POLISH_SIGMA`] of the diagonal if more.
+fn judge_again(prob: &Problem, model: &Model, finalized: &mut [Option<Finalized>]) {
+    let spatial = Spatial::compute(prob, model);
+    let labels: Vec<usize> = spatial.beta.chunks(prob.k).map(argmax).collect();
+    let parts = members(&labels, prob.k);
+    let sigma2 = (POLISH_SIGMA * prob.diag).powi(2);
+    let reach2 = (POLISH_REACH * prob.diag).powi(2);
+    // Frames are independent: in parallel, each from its own copy of the model.
+    finalized
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(ordinal, fin)| {
+            let Some(f) = fin.as_mut() else {
+                return;
+            };
+            let mut m = model.clone();
+            let mut window = [WindowFrame {
+                index: f.index,
+                ordinal,
+                transforms: f.transforms.clone(),
+                alpha: f.alpha,
+            }];
+            m.sigma2 = f.sigma2.iter().map(|s| s.max(sigma2)).collect();
+            for _ in 0..POLISH_ITERATIONS {
+                let gamma = e_step_frame(prob, &m, &spatial, &window[0], None);
+                m_step(prob, &mut m, &spatial, &mut window, &[gamma], 0.0);
+            }
+            for (j, vertices) in parts.iter().enumerate() {
+                let (before, polished) = (f.transforms[j], window[0].transforms[j]);
+                let moved: Real = vertices
+                    .iter()
+                    .map(|&v| {
+                        (before.apply(&prob.x[v]) - polished.apply(&prob.x[v])).norm_squared()
+                    })
+                    .sum();
+                if moved > reach2 * vertices.len() as Real {
+                    window[0].transforms[j] = before;
+                }
+            }
+            *f = finalize_with(prob, &m, &spatial, &window[0]).0;
+        });
 }
 
 /// Copies, in the frames already final, the transforms of each `(part, owner)` pair's
@@ -612,8 +680,17 @@ fn deform(prob: &Problem, spatial: &Spatial, transforms: &[RigidTransform]) -> V
 /// The outputs of a frame leaving the window, from a last E-step with the current model.
 /// Returns the frame's final γ too, for the motion evidence.
 fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> (Finalized, Gamma) {
-    let spatial = Spatial::compute(prob, model);
-    let gamma = e_step_frame(prob, model, &spatial, frame, None);
+    finalize_with(prob, model, &Spatial::compute(prob, model), frame)
+}
+
+/// [`finalize`] under a spatial model already computed.
+fn finalize_with(
+    prob: &Problem,
+    model: &Model,
+    spatial: &Spatial,
+    frame: &WindowFrame,
+) -> (Finalized, Gamma) {
+    let gamma = e_step_frame(prob, model, spatial, frame, None);
     let rot = rotations(frame);
     let points = &prob.frames[frame.index].points;
     let mut vertex_of_observation = Vec::with_capacity(points.len());
@@ -648,6 +725,7 @@ fn finalize(prob: &Problem, model: &Model, frame: &WindowFrame) -> (Finalized, G
         index: frame.index,
         transforms: frame.transforms.clone(),
         sigma,
+        sigma2: model.sigma2.clone(),
         alpha: frame.alpha,
         rms: if w_sum > 0.0 {
             (sq / w_sum).sqrt()

@@ -460,4 +460,34 @@ fn the_history_refit_splits_a_part_that_moved_in_two() {
     let (plain, refit) = hinged_bar_history(params, |k| matches!(k, PartEventKind::Split { .. }));
     assert_eq!(active_parts(&plain), 1);
     assert_eq!(active_parts(&refit), 2);
+    // The frames are judged again under the two motions, not under the one they left the
+    // window with: the last frame's observations (exact vertex positions) each lie where
+    // its part carries the vertex found for them, none is called an outlier, and the rms
+    // falls with the fit.
+    let (mesh, frames, _) = hinged_bar(30, 0.03, 4);
+    let (before, after) = (plain.frames.last().unwrap(), refit.frames.last().unwrap());
+    let labels = refit.labels();
+    let carried = |v: usize| after.transforms[labels[v]].apply(&mesh.vertices[v]);
+    let points = &frames[after.index].points;
+    let on_their_vertex = points
+        .iter()
+        .zip(&after.vertex_of_observation)
+        .filter(|(o, v)| v.is_some_and(|v| (carried(v as usize) - **o).norm() < 1e-6))
+        .count();
+    assert!(
+        on_their_vertex * 10 >= points.len() * 9,
+        "{on_their_vertex} of {} observations on their vertex",
+        points.len()
+    );
+    let flagged =
+        |f: &crate::solver::FrameResult| f.outlier_probability.iter().filter(|p| **p > 0.5).count();
+    // None is an outlier; under the one motion 35 of the 200 were flagged.
+    assert_eq!(flagged(after), 0, "{:?}", after.outlier_probability);
+    assert!(flagged(before) > 10, "{}", flagged(before));
+    assert!(
+        after.rms < 0.25 * before.rms,
+        "rms {} after the split, {} before",
+        after.rms,
+        before.rms
+    );
 }
