@@ -613,7 +613,7 @@ fn fit_sample(vertices: &[usize]) -> Vec<usize> {
 }
 
 /// The mean squared distance between `vertices` moved by `a` and by `b`.
-fn displacement(
+pub(crate) fn displacement(
     prob: &Problem,
     vertices: &[usize],
     a: &RigidTransform,
@@ -1518,10 +1518,11 @@ pub(crate) fn plan_boundaries(
             .filter(|(i, _)| *i != best)
             .map(|(_, c)| *c)
             .fold(Real::INFINITY, Real::min);
+        if next - least <= margin {
+            continue;
+        }
         for &v in group.iter().filter(|v| !blend[**v].is_empty()) {
-            if next - least > margin {
-                moves.push((v, candidates[best]));
-            }
+            moves.push((v, candidates[best]));
         }
     }
     moves.sort_unstable();

@@ -13,9 +13,9 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
-    CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, blended_parts, members,
-    plan_absorb, plan_boundaries, plan_dissolve, plan_history_split, plan_redistribute,
-    refit_parts, relabel_vertices, settle_ambiguous, settle_strays,
+    CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, blended_parts,
+    displacement, members, plan_absorb, plan_boundaries, plan_dissolve, plan_history_split,
+    plan_redistribute, refit_parts, relabel_vertices, settle_ambiguous, settle_strays,
 };
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
@@ -240,11 +240,10 @@ pub(crate) fn run(
     if params.history_refit {
         history_refit(prob, &mut model, &mut finalized, &mut events, last, &merged);
     }
-    if params.learn_parts || params.history_refit {
-        judge_again(prob, &model, &mut finalized);
-    }
-
     let spatial = Spatial::compute(prob, &model);
+    if params.learn_parts || params.history_refit {
+        judge_again(prob, &model, &spatial, &mut finalized);
+    }
     let frames = processed
         .iter()
         .zip(finalized)
@@ -318,8 +317,13 @@ const POLISH_REACH: Real = 0.01;
 /// the motions after the frame left the window; its outlier probabilities, matches, rms
 /// and σ were those of the model it left with. The EM starts from the σ² the frame left
 /// the window with, or [`POLISH_SIGMA`] of the diagonal if more.
-fn judge_again(prob: &Problem, model: &Model, finalized: &mut [Option<Finalized>]) {
-    let spatial = Spatial::compute(prob, model);
+/// `spatial`: the final model's.
+fn judge_again(
+    prob: &Problem,
+    model: &Model,
+    spatial: &Spatial,
+    finalized: &mut [Option<Finalized>],
+) {
     let labels: Vec<usize> = spatial.beta.chunks(prob.k).map(argmax).collect();
     let parts = members(&labels, prob.k);
     let sigma2 = (POLISH_SIGMA * prob.diag).powi(2);
@@ -341,22 +345,16 @@ fn judge_again(prob: &Problem, model: &Model, finalized: &mut [Option<Finalized>
             }];
             m.sigma2 = f.sigma2.iter().map(|s| s.max(sigma2)).collect();
             for _ in 0..POLISH_ITERATIONS {
-                let gamma = e_step_frame(prob, &m, &spatial, &window[0], None);
-                m_step(prob, &mut m, &spatial, &mut window, &[gamma], 0.0);
+                let gamma = e_step_frame(prob, &m, spatial, &window[0], None);
+                m_step(prob, &mut m, spatial, &mut window, &[gamma], 0.0);
             }
             for (j, vertices) in parts.iter().enumerate() {
-                let (before, polished) = (f.transforms[j], window[0].transforms[j]);
-                let moved: Real = vertices
-                    .iter()
-                    .map(|&v| {
-                        (before.apply(&prob.x[v]) - polished.apply(&prob.x[v])).norm_squared()
-                    })
-                    .sum();
-                if moved > reach2 * vertices.len() as Real {
+                let before = f.transforms[j];
+                if displacement(prob, vertices, &before, &window[0].transforms[j]) > reach2 {
                     window[0].transforms[j] = before;
                 }
             }
-            *f = finalize_with(prob, &m, &spatial, &window[0]).0;
+            *f = finalize_with(prob, &m, spatial, &window[0]).0;
         });
 }
 
