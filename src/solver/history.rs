@@ -1137,6 +1137,118 @@ pub(crate) fn plan_absorb(
     merges
 }
 
+/// The pair of parts touching along the surface that one motion carries as well as their
+/// two, as `(into, from)`: for every such pair, their vertices together are refitted
+/// over the history ([`HistoryScene::fit`], from either part's motion, per frame the
+/// cheaper), and the pair whose joint fit costs the least more than their own motions
+/// (the worst run's mean squared excess per vertex) goes, if within the bound of
+/// [`plan_absorb`] for the pair's size, into the larger. Two pieces of a part symmetric
+/// about an axis that turned about it differently carry each other's vertices off the
+/// surface, and no motion of one carries the other; one motion carries both (the dancer's
+/// thigh and forearm each in two halves along their length, turned about their axes from
+/// each other: through `synth` files at seed 1, 15 parts for 13).
+pub(crate) fn plan_union(
+    prob: &Problem,
+    model: &Model,
+    labels: &[usize],
+    scene: &HistoryScene,
+    motion: &[Vec<RigidTransform>],
+    limit: Real,
+    cache: &mut UnionCache,
+) -> Option<(usize, usize)> {
+    let graph = Surface::of(prob)?;
+    let touching = touching_parts(&graph, labels, &model.retired);
+    let members = members(labels, prob.k);
+    let of = |q: usize| -> Vec<RigidTransform> { motion.iter().map(|f| f[q]).collect() };
+    let pairs: Vec<Joint> = (0..prob.k)
+        .filter(|a| !model.retired[*a])
+        .flat_map(|a| {
+            touching[a]
+                .iter()
+                .filter(move |b| **b > a)
+                .map(move |b| (a, *b))
+        })
+        .filter(|(a, b)| !members[*a].is_empty() && !members[*b].is_empty())
+        .map(|(a, b)| Joint {
+            parts: (a, b),
+            vertices: (members[a].clone(), members[b].clone()),
+            motion: (of(a), of(b)),
+            excess: None,
+        })
+        .collect();
+    let summed = |vertices: &[usize], m: &[RigidTransform]| -> Vec<Real> {
+        let costs = scene.costs(prob, vertices, m);
+        costs.iter().map(|c| c.iter().sum()).collect()
+    };
+    let known = std::mem::take(&mut cache.0);
+    let searched: Vec<Joint> = pairs
+        .into_par_iter()
+        .map(|mut joint| {
+            if let Some(seen) = known.iter().find(|s| s.same(&joint)) {
+                joint.excess = seen.excess;
+                return joint;
+            }
+            let (va, vb) = &joint.vertices;
+            let (ma, mb) = &joint.motion;
+            let union: Vec<usize> = va.iter().chain(vb).copied().collect();
+            let (a, b) = (summed(va, ma), summed(vb, mb));
+            let (from_a, from_b) = (
+                summed(&union, &scene.fit(prob, &union, ma)),
+                summed(&union, &scene.fit(prob, &union, mb)),
+            );
+            let excess: Vec<Real> = (0..motion.len())
+                .map(|f| from_a[f].min(from_b[f]) - a[f] - b[f])
+                .collect();
+            joint.excess = Some(worst_run(&excess, union.len()));
+            joint
+        })
+        .collect();
+    let bound = |count: usize| UNION_SHARE * scene.weak_excess(count, prob.x.len()) * limit * limit;
+    let best = searched
+        .iter()
+        .filter_map(|j| {
+            let n = j.vertices.0.len() + j.vertices.1.len();
+            let (e, within) = (j.excess?, bound(n));
+            (e <= within).then_some((e / within, j.parts))
+        })
+        .min_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+    cache.0 = searched;
+    let (_, (a, b)) = best?;
+    Some(if members[a].len() >= members[b].len() {
+        (a, b)
+    } else {
+        (b, a)
+    })
+}
+
+/// The share of [`plan_absorb`]'s bound that a pair's joint fit must keep within for
+/// [`plan_union`]. One motion fits two parts that move apart a little about as well as
+/// their own (through `synth` files, seed 3, the dancer's pelvis and thigh at 0.66 of the
+/// bound, split again at once; its shin and foot at 0.74); the halves of a thigh and of a
+/// forearm came within 0.3–0.5.
+const UNION_SHARE: Real = 0.5;
+
+/// One pair's joint fit for [`plan_union`]: the two parts, their vertices and motions, and
+/// the excess found.
+struct Joint {
+    parts: (usize, usize),
+    vertices: (Vec<usize>, Vec<usize>),
+    motion: (Vec<RigidTransform>, Vec<RigidTransform>),
+    excess: Option<Real>,
+}
+
+impl Joint {
+    /// The same parts, vertices and motions: the same excess.
+    fn same(&self, other: &Joint) -> bool {
+        self.parts == other.parts && self.vertices == other.vertices && self.motion == other.motion
+    }
+}
+
+/// The joint fits [`plan_union`] already made in one history refit: a pair whose
+/// vertices and motions are as they were is not fitted again after another pair merged.
+#[derive(Default)]
+pub(crate) struct UnionCache(Vec<Joint>);
+
 /// How many standard errors a vertex's per-frame cost under its part's motion must lie
 /// above its cost under the best motion for [`relabel_vertices`] to move it: near a hinge
 /// both motions carry a vertex about equally, and the sampling decides each frame.
@@ -2460,5 +2572,83 @@ mod tests {
         // Without a bend the two motions are one: nothing is clear.
         let still: Vec<Vec<RigidTransform>> = vec![vec![RigidTransform::identity(); 2]; 8];
         assert_eq!(plan(&labels, &blend, &still), Vec::new());
+    }
+
+    #[test]
+    fn halves_turned_about_their_axis_are_one_part_a_hinge_is_two() {
+        // The tube moves along x, observed at its vertices. Its two halves along its length
+        // (part 0: 0° to 160° round, part 1: 180° to 340°) were found turned about its axis
+        // by different multiples of 20° each frame: each half on observed surface, in
+        // another's place. One motion carries the whole tube.
+        let (x, triangles) = tube();
+        let turned = |f: usize, degrees: Real| RigidTransform {
+            rotation: UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vec3::z()),
+                degrees.to_radians(),
+            ),
+            translation: Vec3::new(0.1 * f as Real, 0.0, 0.0),
+        };
+        let frames_n = 12;
+        let truth: Vec<RigidTransform> = (0..frames_n).map(|f| turned(f, 0.0)).collect();
+        let frames = observed_at_vertices(&x, &truth);
+        let params = SolverParams {
+            clusters: 2,
+            ..one_part_covered()
+        };
+        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
+        let limit = 0.01 * prob.diag;
+        let indices: Vec<usize> = (0..frames_n).collect();
+        let scene = HistoryScene::new(&prob, &indices, 2.5 * limit);
+        let halves: Vec<usize> = (0..x.len()).map(|v| usize::from(v % 18 >= 9)).collect();
+        let spun: Vec<Vec<RigidTransform>> = (0..frames_n)
+            .map(|f| {
+                vec![
+                    turned(f, 20.0 * (f % 3) as Real),
+                    turned(f, -40.0 * (f % 2) as Real),
+                ]
+            })
+            .collect();
+        let plan = |labels: &[usize], motion: &[Vec<RigidTransform>]| {
+            let mut cache = UnionCache::default();
+            plan_union(&prob, &model, labels, &scene, motion, limit, &mut cache)
+        };
+        assert_eq!(plan(&halves, &spun), Some((0, 1)));
+        // The upper three rings bent about the x axis at the hinge, 10° more each frame,
+        // the lower three standing still: no one motion carries both.
+        let hinge = Vec3::new(0.0, 0.0, 0.875);
+        let bend = |f: usize| {
+            let rotation = UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vec3::x()),
+                Real::to_radians(10.0 * f as Real),
+            );
+            RigidTransform {
+                rotation,
+                translation: hinge - rotation * hinge,
+            }
+        };
+        let rings: Vec<usize> = (0..x.len()).map(|v| usize::from(v >= 54)).collect();
+        let motion: Vec<Vec<RigidTransform>> = (0..frames_n)
+            .map(|f| vec![RigidTransform::identity(), bend(f)])
+            .collect();
+        let frames: Vec<Frame> = motion
+            .iter()
+            .enumerate()
+            .map(|(f, m)| Frame {
+                time: f as Real,
+                points: x.iter().zip(&rings).map(|(p, j)| m[*j].apply(p)).collect(),
+            })
+            .collect();
+        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let scene = HistoryScene::new(&prob, &indices, 2.5 * limit);
+        let mut cache = UnionCache::default();
+        assert_eq!(
+            plan_union(&prob, &model, &rings, &scene, &motion, limit, &mut cache),
+            None
+        );
+        // Fitted once, the pair is not fitted again while its parts are as they were.
+        assert_eq!(cache.0.len(), 1);
+        let excess = cache.0[0].excess;
+        assert!(excess.is_some_and(|e| e > limit * limit), "{excess:?}");
     }
 }

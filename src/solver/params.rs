@@ -205,7 +205,12 @@ pub struct SolverParams {
     /// where it moves the part's vertices less than 1 % of the diagonal, and the frame is
     /// judged again (σ, α, rms, outliers) under the final model: the noisy cylinder with
     /// `auto`, worst frame 0.15 / 0.17 / 0.22 % before, 0.11 / 0.11 / 0.19 %; the dancer
-    /// with 10 % outliers through files, outlier precision 0.37 before, 1.00.
+    /// with 10 % outliers through files, outlier precision 0.37 before, 1.00. Two parts
+    /// touching along the surface that one motion, refitted to both over the history,
+    /// carries within half the bound of a merge become one (the halves of a limb turned
+    /// about its axis from each other, which neither's motion carries): the dancer with
+    /// `auto` through files, seeds 1–3, ends with 13 / 14 / 13 parts (15 / 14 / 13
+    /// before), worst frame 0.75 / 1.03 / 1.03 % (1.42 / 1.03 / 0.80 %).
     pub history_refit: bool,
     /// With `history_refit`, each refit of a part's motion over the history also starts
     /// from the motion of every part that touches it along the surface (the part's offset

@@ -13,9 +13,9 @@ use rayon::prelude::*;
 
 use super::estep::{Gamma, SearchCache, Spatial, argmax, e_step_frame, rotations};
 use super::history::{
-    CrossCosts, Dissolve, HistoryScene, SplitCache, apply_history_split, blended_parts,
+    CrossCosts, Dissolve, HistoryScene, SplitCache, UnionCache, apply_history_split, blended_parts,
     displacement, members, plan_absorb, plan_boundaries, plan_dissolve, plan_history_split,
-    plan_redistribute, refit_parts, relabel_vertices, settle_ambiguous, settle_strays,
+    plan_redistribute, plan_union, refit_parts, relabel_vertices, settle_ambiguous, settle_strays,
 };
 use super::moves::{
     BirthScene, HistoryFit, HistoryFrame, SplitPlan, Targets, displacement2, history_limit, merge,
@@ -860,7 +860,9 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 /// (`merged`) given to the part touching them that takes them ([`plan_redistribute`]),
 /// and the parts refitted; the parts another part's motion carries within the noise of
 /// their own fit merged into it ([`plan_absorb`]), their vertices redistributed in the
-/// same way; the splits over the history
+/// same way; the pairs of touching parts that one motion refitted to both carries about
+/// as well as their own ([`plan_union`]) merged, the merged part refitted; the splits over
+/// the history
 /// ([`split_over_history`]); then the vertices another part's motion carries clearly
 /// better moved to it ([`relabel_vertices`]), those that no motion tells apart and the
 /// surface cuts off from their part's vertices moved to the part that reaches them
@@ -926,6 +928,29 @@ fn history_refit(
     // 0.971), worst soft error 0.58 / 0.92 / 0.97 % (0.56 / 0.89 / 1.19 %).
     let changed = redistribute(prob, model, &scene, &motion_of(finalized), limit, &absorbed);
     if changed.contains(&true) {
+        refit(model, finalized, Some(&changed));
+    }
+    // Pieces of a part that one motion carries together and neither's the other's (the
+    // halves of a limb turned about its axis from each other) become one; only the merged
+    // part is refitted.
+    let mut joints = UnionCache::default();
+    while let Some((into, from)) = plan_union(
+        prob,
+        model,
+        &labels_of(prob, model),
+        &scene,
+        &motion_of(finalized),
+        limit,
+        &mut joints,
+    ) {
+        merge(prob, model, into, from);
+        events.push(PartEvent {
+            frame: last_frame,
+            part: from,
+            kind: PartEventKind::Merged { into },
+        });
+        let mut changed = vec![false; prob.k];
+        changed[into] = true;
         refit(model, finalized, Some(&changed));
     }
     let mut searched = SplitCache::default();
