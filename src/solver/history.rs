@@ -1484,7 +1484,9 @@ pub(crate) fn blended_parts(beta: &[Real], k: usize) -> Vec<Vec<usize>> {
 /// distance (clipped) to the nearest other vertex of the mesh deformed by `labels`, or
 /// to them where the candidate puts them. Returns `(vertex, part)` for each blended
 /// vertex whose best candidate costs [`BOUNDARY_EXCESS`] less than every other over the
-/// history (its own part may be the best: β then follows it sharply).
+/// history (its own part may be the best: β then follows it sharply). With `every`, each
+/// vertex on a boundary between parts (one whose neighbours along the surface are of
+/// another part), blended or not, is settled the same way.
 ///
 /// The vertices' own cost cannot place a vertex on the ring of a hinge: the two motions
 /// put it on observed surface either way (on the ring of one part or of the other), and
@@ -1493,9 +1495,12 @@ pub(crate) fn blended_parts(beta: &[Real], k: usize) -> Vec<Vec<usize>> {
 /// blended with the middle up to half and half, up to 15 % of the diagonal off in the
 /// last frames (worst soft error 0.20 / 0.39 / 0.42 %, the hard error 0.15 / 0.28 /
 /// 0.32 %). The vertices at one position go together because each copy left behind
-/// covers the place the others leave (the Fox: 1728 vertices at 290 positions). Vertices
-/// that are not blended stay: given to the best candidate too, labelled vertices moved
-/// the CesiumMan's legs where they cross, and at seed 3 a leg went 27 % off in frame 23.
+/// covers the place the others leave (the Fox: 1728 vertices at 290 positions). Without
+/// `every`, vertices that are not blended stay: given to the best candidate too, labelled
+/// vertices moved the CesiumMan's legs where they cross, and at seed 3 a leg went 27 %
+/// off in frame 23 (5.3 % now, the part that lost 5 vertices refitted 38 % off in that
+/// frame); `every` is for the end, when no motion is refitted any more.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn plan_boundaries(
     prob: &Problem,
     labels: &[usize],
@@ -1504,6 +1509,7 @@ pub(crate) fn plan_boundaries(
     scene: &HistoryScene,
     motion: &[Vec<RigidTransform>],
     limit: Real,
+    every: bool,
 ) -> Vec<(usize, usize)> {
     let Some(graph) = Surface::of(prob) else {
         return Vec::new();
@@ -1533,7 +1539,7 @@ pub(crate) fn plan_boundaries(
                 .collect();
             candidates.sort_unstable();
             candidates.dedup();
-            let blended = group.iter().any(|v| !blend[*v].is_empty());
+            let blended = every || group.iter().any(|v| !blend[*v].is_empty());
             (blended && candidates.len() > 1).then_some((group, candidates))
         })
         .collect();
@@ -1633,7 +1639,7 @@ pub(crate) fn plan_boundaries(
         if next - least <= margin {
             continue;
         }
-        for &v in group.iter().filter(|v| !blend[**v].is_empty()) {
+        for &v in group.iter().filter(|v| every || !blend[**v].is_empty()) {
             moves.push((v, candidates[best]));
         }
     }
@@ -2562,13 +2568,24 @@ mod tests {
         let mut blend = none.clone();
         blend[58] = vec![0, 1];
         let retired = [false, false];
+        let plan_every = |labels: &[usize],
+                          blend: &[Vec<usize>],
+                          motion: &[Vec<RigidTransform>],
+                          every: bool| {
+            plan_boundaries(&prob, labels, blend, &retired, &scene, motion, limit, every)
+        };
         let plan = |labels: &[usize], blend: &[Vec<usize>], motion: &[Vec<RigidTransform>]| {
-            plan_boundaries(&prob, labels, blend, &retired, &scene, motion, limit)
+            plan_every(labels, blend, motion, false)
         };
         // Blended, it goes to part 1 whether labelled 0 or 1; not blended, it stays.
         assert_eq!(plan(&labels, &blend, &motion), vec![(58, 1)]);
         assert_eq!(plan(&truth, &blend, &motion), vec![(58, 1)]);
         assert_eq!(plan(&labels, &none, &motion), Vec::new());
+        // With `every`, it goes to part 1 blended or not, and every other vertex of the
+        // boundary settled stays with its part.
+        let every = plan_every(&labels, &none, &motion, true);
+        assert!(every.contains(&(58, 1)), "{every:?}");
+        assert!(every.iter().all(|&(v, p)| p == truth[v]), "{every:?}");
         // Without a bend the two motions are one: nothing is clear.
         let still: Vec<Vec<RigidTransform>> = vec![vec![RigidTransform::identity(); 2]; 8];
         assert_eq!(plan(&labels, &blend, &still), Vec::new());

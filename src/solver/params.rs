@@ -249,6 +249,14 @@ pub struct SolverParams {
     /// uncovered show it: the noisy cylinder with `auto`, seeds 1–3, 0.20 / 0.39 / 0.42 %
     /// → 0.15 / 0.17 / 0.22 % (K=3: 0.12 %), through files at seeds 2 / 3 0.82 / 0.43 %
     /// → 0.59 / 0.22 %; noise-free 0.046 / 0.047 / 0.055 → 0.003 / 0.002 / 0.028 %.
+    /// After the last refit, every vertex on a boundary between parts, blended or not,
+    /// goes the same way, the motions kept: with `auto`, seeds 1–3, the noisy cylinder
+    /// 0.105 / 0.105 / 0.189 → 0.119 / 0.113 / 0.122 % (K=3: 0.119 / 0.116 / 0.126 %),
+    /// through files at seeds 2 / 3 0.588 / 0.215 → 0.137 / 0.122 %; Fox *Run* 1.93 /
+    /// 8.10 / 1.35 → 1.61 / 8.00 / 0.89 %, Fox *Walk* 1.10 / 1.86 / 1.61 → 0.88 / 1.52 /
+    /// 1.54 %, but the dancer 0.52 / 0.44 / 0.85 → 0.56 / 0.46 / 0.86 % (mean 0.22 / 0.20
+    /// / 0.25 → 0.27 / 0.24 / 0.29 %) and RobotExpressive *Running* at seed 1 1.99 →
+    /// 2.39 %.
     pub coverage_refit: bool,
     /// A part that moved more than σ0 (`sigma_reset`) in the last step, and whose start in a
     /// frame entering the window leaves its vertices further than twice the frame's sample

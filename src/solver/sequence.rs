@@ -871,7 +871,9 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 /// split found no slot and this left parts smaller than a split's side, those dissolved,
 /// every part refitted, and the splits and the relabelling run once more; with
 /// `learn_parts` the parts whose vertices the touching parts' motions carry within the
-/// noise dissolved into them ([`plan_dissolve`]), and every part refitted. Each split,
+/// noise dissolved into them ([`plan_dissolve`]), and every part refitted; last, with
+/// `coverage_refit`, every vertex on a boundary between parts given to the part whose
+/// motion covers its place where that is clear, the motions kept. Each split,
 /// merge and dissolution (a merge into the part that takes most of its vertices) is an
 /// event of the last frame.
 fn history_refit(
@@ -1017,10 +1019,25 @@ fn history_refit(
         let blend = blended_parts(&Spatial::compute(prob, model).beta, prob.k);
         let (retired, motion) = (model.retired.clone(), motion_of(finalized));
         move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |labels| {
-            plan_boundaries(prob, labels, &blend, &retired, &scene, &motion, limit)
+            plan_boundaries(
+                prob, labels, &blend, &retired, &scene, &motion, limit, false,
+            )
         });
     }
     refit(model, finalized, None);
+    // Last, every vertex on a boundary between parts, blended or not, goes to the part whose
+    // motion covers its place where that is clear, and the motions stay: the noisy
+    // cylinder kept a few vertices of the ring at a joint sharply on the wrong side,
+    // 5–12 % off each in the last frames (through `synth` files at seed 2: worst 0.59 %,
+    // 0.14 % now). Refitted after such a move, a part that lost 5 vertices went 38 % off
+    // in one frame (the CesiumMan at seed 3, where the legs cross).
+    if prob.params.coverage_refit {
+        let blend = blended_parts(&Spatial::compute(prob, model).beta, prob.k);
+        let (retired, motion) = (model.retired.clone(), motion_of(finalized));
+        move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |labels| {
+            plan_boundaries(prob, labels, &blend, &retired, &scene, &motion, limit, true)
+        });
+    }
 }
 
 /// Gives the vertices of each part merged whole (`sets`) to the parts touching them that
