@@ -172,8 +172,9 @@ fn cesium_man_walk_is_tracked_against_its_posed_truth() {
 /// Fox *Run* (35 frames at 30 fps, 22 joints, every vertex observed, data seed 1) with
 /// `"clusters": "auto"` (solver seed 3) is tracked within the bounds, and
 /// `coverage_refit`, which `auto` turns on, is what brings it there. Measured: soft error
-/// mean 1.27 %, max 2.65 %; without the coverage refit mean 2.09 %, max 3.04 % (1.69 / 3.49
-/// and 2.11 / 2.96 % before the frames' motions were polished at the end). (The same
+/// mean 0.99 %, max 2.57 %; without the coverage refit mean 2.09 %, max 3.04 % (1.27 / 2.65
+/// % before the boundary vertices were settled at the end; 1.69 / 3.49 and 2.11 / 2.96 %
+/// before the frames' motions were polished at the end). (The same
 /// clip through `synth gltf` files and `run`, whose mesh passes through the glb's 32-bit
 /// floats, gives 1.20 % / 1.87 %: on real models the result moves with differences that
 /// small.)

@@ -2185,6 +2185,37 @@ mod tests {
         (x, triangles)
     }
 
+    /// The tube's upper three rings (part 1) bent about the x axis at the hinge between
+    /// rings 2 and 3, 10° more each frame, the lower three (part 0) standing still, over
+    /// `frames` frames: each vertex's part, each frame's two motions, and the frames, each
+    /// vertex observed where its part's motion puts it.
+    fn bent_tube(x: &[Vec3], frames: usize) -> (Vec<usize>, Vec<Vec<RigidTransform>>, Vec<Frame>) {
+        let hinge = Vec3::new(0.0, 0.0, 0.875);
+        let bend = |f: usize| {
+            let rotation = UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vec3::x()),
+                Real::to_radians(10.0 * f as Real),
+            );
+            RigidTransform {
+                rotation,
+                translation: hinge - rotation * hinge,
+            }
+        };
+        let rings: Vec<usize> = (0..x.len()).map(|v| usize::from(v >= 54)).collect();
+        let motion: Vec<Vec<RigidTransform>> = (0..frames)
+            .map(|f| vec![RigidTransform::identity(), bend(f)])
+            .collect();
+        let observed = motion
+            .iter()
+            .enumerate()
+            .map(|(f, m)| Frame {
+                time: f as Real,
+                points: x.iter().zip(&rings).map(|(p, j)| m[*j].apply(p)).collect(),
+            })
+            .collect();
+        (rings, motion, observed)
+    }
+
     #[test]
     fn a_refit_the_data_cannot_tell_from_a_spin_follows_the_frames_before() {
         // The tube stands still, then moves by 0.5 along x in the last frame, observed at
@@ -2532,29 +2563,7 @@ mod tests {
         // round, far from the axis) is blended between the two parts: part 0 keeps it on
         // observed surface too, but leaves the observation at its place uncovered.
         let (x, triangles) = tube();
-        let hinge = Vec3::new(0.0, 0.0, 0.875);
-        let bend = |f: usize| {
-            let rotation = UnitQuaternion::from_axis_angle(
-                &Unit::new_normalize(Vec3::x()),
-                Real::to_radians(10.0 * f as Real),
-            );
-            RigidTransform {
-                rotation,
-                translation: hinge - rotation * hinge,
-            }
-        };
-        let truth: Vec<usize> = (0..x.len()).map(|v| usize::from(v >= 54)).collect();
-        let motion: Vec<Vec<RigidTransform>> = (0..8)
-            .map(|f| vec![RigidTransform::identity(), bend(f)])
-            .collect();
-        let frames: Vec<Frame> = motion
-            .iter()
-            .enumerate()
-            .map(|(f, m)| Frame {
-                time: f as Real,
-                points: x.iter().zip(&truth).map(|(p, j)| m[*j].apply(p)).collect(),
-            })
-            .collect();
+        let (truth, motion, frames) = bent_tube(&x, 8);
         let params = SolverParams {
             clusters: 2,
             ..one_part_covered()
@@ -2633,29 +2642,7 @@ mod tests {
         assert_eq!(plan(&halves, &spun), Some((0, 1)));
         // The upper three rings bent about the x axis at the hinge, 10° more each frame,
         // the lower three standing still: no one motion carries both.
-        let hinge = Vec3::new(0.0, 0.0, 0.875);
-        let bend = |f: usize| {
-            let rotation = UnitQuaternion::from_axis_angle(
-                &Unit::new_normalize(Vec3::x()),
-                Real::to_radians(10.0 * f as Real),
-            );
-            RigidTransform {
-                rotation,
-                translation: hinge - rotation * hinge,
-            }
-        };
-        let rings: Vec<usize> = (0..x.len()).map(|v| usize::from(v >= 54)).collect();
-        let motion: Vec<Vec<RigidTransform>> = (0..frames_n)
-            .map(|f| vec![RigidTransform::identity(), bend(f)])
-            .collect();
-        let frames: Vec<Frame> = motion
-            .iter()
-            .enumerate()
-            .map(|(f, m)| Frame {
-                time: f as Real,
-                points: x.iter().zip(&rings).map(|(p, j)| m[*j].apply(p)).collect(),
-            })
-            .collect();
+        let (rings, motion, frames) = bent_tube(&x, frames_n);
         let prob = Problem::new(&x, &triangles, &frames, &params);
         let scene = HistoryScene::new(&prob, &indices, 2.5 * limit);
         let mut cache = UnionCache::default();

@@ -1013,31 +1013,29 @@ fn history_refit(
             last_frame,
         );
     }
-    // With the coverage, the vertices blended between parts go sharply to the part that
-    // carries them best where what they leave uncovered shows it ([`plan_boundaries`]).
-    if prob.params.coverage_refit {
+    // With the coverage, the vertices blended between parts (with `every`, all those on a
+    // boundary between parts) go sharply to the part that carries them best where what
+    // they leave uncovered shows it ([`plan_boundaries`]).
+    let settle_boundaries = |model: &mut Model, finalized: &[Option<Finalized>], every: bool| {
+        if !prob.params.coverage_refit {
+            return;
+        }
         let blend = blended_parts(&Spatial::compute(prob, model).beta, prob.k);
         let (retired, motion) = (model.retired.clone(), motion_of(finalized));
         move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |labels| {
             plan_boundaries(
-                prob, labels, &blend, &retired, &scene, &motion, limit, false,
+                prob, labels, &blend, &retired, &scene, &motion, limit, every,
             )
         });
-    }
+    };
+    settle_boundaries(model, finalized, false);
     refit(model, finalized, None);
-    // Last, every vertex on a boundary between parts, blended or not, goes to the part whose
-    // motion covers its place where that is clear, and the motions stay: the noisy
-    // cylinder kept a few vertices of the ring at a joint sharply on the wrong side,
-    // 5–12 % off each in the last frames (through `synth` files at seed 2: worst 0.59 %,
-    // 0.14 % now). Refitted after such a move, a part that lost 5 vertices went 38 % off
-    // in one frame (the CesiumMan at seed 3, where the legs cross).
-    if prob.params.coverage_refit {
-        let blend = blended_parts(&Spatial::compute(prob, model).beta, prob.k);
-        let (retired, motion) = (model.retired.clone(), motion_of(finalized));
-        move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |labels| {
-            plan_boundaries(prob, labels, &blend, &retired, &scene, &motion, limit, true)
-        });
-    }
+    // Last, every vertex on a boundary between parts, blended or not, and the motions stay:
+    // the noisy cylinder kept a few vertices of the ring at a joint sharply on the wrong
+    // side, 5–12 % off each in the last frames (through `synth` files at seed 2: worst
+    // 0.59 %, 0.14 % now). Refitted after such a move, a part that lost 5 vertices went
+    // 38 % off in one frame (the CesiumMan at seed 3, where the legs cross).
+    settle_boundaries(model, finalized, true);
 }
 
 /// Gives the vertices of each part merged whole (`sets`) to the parts touching them that
