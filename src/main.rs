@@ -135,6 +135,10 @@ struct EvaluateArgs {
     /// Parts in use at the start (0: all of --clusters); the others are free slots.
     #[arg(long, default_value_t = 0)]
     initial_parts: usize,
+    /// Whole solves run, each from its own seed; the one with the least mean rms plus
+    /// roughness is kept.
+    #[arg(long, default_value_t = 1)]
+    restarts: usize,
     /// One σ per part instead of a shared one.
     #[arg(long)]
     per_part_sigma: bool,
@@ -194,6 +198,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         coverage_refit: a.coverage_refit,
         registered_start: a.registered_start,
         initial_parts: a.initial_parts,
+        restarts: a.restarts,
         ..d
     };
     let start = Instant::now();

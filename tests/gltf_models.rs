@@ -223,3 +223,58 @@ fn fox_run_is_tracked_with_auto_and_the_coverage_refit_brings_it_within_bounds()
     assert!(max <= 0.04, "soft error max {:.2} %", max * 100.0);
     assert!(mean < mean_without, "the coverage refit does not help");
 }
+
+/// Fox *Run* as above, solver seed 2, with `restarts` 4: the solve kept is the one whose
+/// score is least, and it is within the bounds. Measured: soft error mean 0.67 %,
+/// max 1.38 %, against one solve's 1.75 % and 2.67 % (the test prints both). Through
+/// `synth gltf` files and `run` one solve at this seed loses the front legs, worst frame
+/// 8.0 % (mean 3.9 %), and 4 restarts give 1.32 % (mean 0.68 %).
+#[test]
+fn fox_run_with_restarts_keeps_a_solve_within_bounds() {
+    use rigidity::evaluation::evaluate;
+    use rigidity::solver::{AUTO_CLUSTERS, Silent, SolverParams, expand_auto_clusters, solve};
+    use rigidity::synth::{SynthOptions, from_gltf};
+
+    let model = SkinnedModel::from_bytes(&model_bytes("Fox.glb"), &Limits::default()).unwrap();
+    let clip = model.clip_index("Run").expect("the Fox has a Run clip");
+    let opts = SynthOptions {
+        seed: 1,
+        ..Default::default()
+    };
+    let sequence = from_gltf(&model, clip, 30.0, &opts);
+    let soft = |params: &SolverParams| {
+        let output = solve(&sequence.mesh, &sequence.frames, params, &mut Silent).unwrap();
+        let soft: Vec<f64> = evaluate(&sequence, &output)
+            .frames
+            .iter()
+            .map(|f| f.soft)
+            .collect();
+        let mean = soft.iter().sum::<f64>() / soft.len() as f64;
+        (mean, soft.iter().copied().fold(0.0, f64::max), output)
+    };
+    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": 2, "restarts": 4});
+    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
+    let params: SolverParams = serde_json::from_value(auto).unwrap();
+    let (mean, max, output) = soft(&params);
+    let (single_mean, single_max, _) = soft(&SolverParams {
+        restarts: 1,
+        ..params.clone()
+    });
+    eprintln!(
+        "Fox Run, auto, seed 2: restarts 4 soft mean {:.2} %, max {:.2} % (kept seed {}); one solve {:.2} %, {:.2} %",
+        mean * 100.0,
+        max * 100.0,
+        output.seed,
+        single_mean * 100.0,
+        single_max * 100.0
+    );
+    assert_eq!(output.restarts.len(), 4);
+    let least = output
+        .restarts
+        .iter()
+        .min_by(|a, b| a.score.total_cmp(&b.score))
+        .unwrap();
+    assert_eq!(output.seed, least.seed);
+    assert!(mean <= 0.02, "soft error mean {:.2} %", mean * 100.0);
+    assert!(max <= 0.04, "soft error max {:.2} %", max * 100.0);
+}

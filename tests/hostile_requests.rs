@@ -373,6 +373,8 @@ fn corpus(f: &Fixtures) -> Vec<Case> {
         post("seed -1", "/v1/jobs", js, job(json!({"seed": -1})), 422).at("params.seed"),
         post("window 0", "/v1/jobs", js, job(json!({"window": 0})), 422).at("params.window"),
         post("window over the cap", "/v1/jobs", js, job(json!({"window": 11})), 422).at("params.window").limit("max_window"),
+        post("restarts over the cap", "/v1/jobs", js, job(json!({"restarts": 9})), 422).at("params.restarts").limit("max_restarts"),
+        post("restarts 0", "/v1/jobs", js, job(json!({"restarts": 0})), 422).at("params.restarts"),
         post("max_iterations over the cap", "/v1/jobs", js, job(json!({"max_iterations": 1_000_000})), 422)
             .at("params.max_iterations").limit("max_iterations"),
         post("tolerance -1", "/v1/jobs", js, job(json!({"tolerance": -1.0})), 422).at("params.tolerance"),

@@ -152,6 +152,41 @@ async fn clusters_auto_learns_the_number_of_parts() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn restarts_run_whole_solves_and_the_result_lists_them() {
+    let s = TestServer::start(|_| {}).await;
+    let data = cylinder_data(Some(6));
+    let (c, b) = (&s.client, s.base.as_str());
+    let mesh_id = upload_mesh(c, b, &data).await;
+    let seq_id = upload_sequence(c, b, &data.frames).await;
+    let mut params = quick_params();
+    params["restarts"] = json!(3);
+    let job = submit(c, b, &mesh_id, &seq_id, params).await;
+    // Progress counts the frames of every solve.
+    assert_eq!(job["progress"]["frames_total"], 3 * 6, "{job}");
+    let id = job["id"].as_str().unwrap();
+    let job = wait_job(c, b, id, LONG, is_final).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    assert_eq!(job["progress"]["frames_done"], 3 * 6, "{job}");
+    let result = s.get_json(&format!("/v1/jobs/{id}/result")).await;
+    let restarts = result["restarts"].as_array().unwrap();
+    assert_eq!(restarts.len(), 3, "{result}");
+    assert_eq!(restarts[0]["seed"], 1, "the first solve is from `seed`");
+    let least = restarts
+        .iter()
+        .min_by(|a, b| {
+            let score = |r: &Value| r["score"].as_f64().unwrap();
+            score(a).total_cmp(&score(b))
+        })
+        .unwrap();
+    assert_eq!(result["seed"], least["seed"], "the solve kept scored least");
+    for r in restarts {
+        let sum = r["mean_rms"].as_f64().unwrap() + r["roughness"].as_f64().unwrap();
+        assert!((r["score"].as_f64().unwrap() - sum).abs() < 1e-12, "{r}");
+    }
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streaming_a_sequence_frame_by_frame() {
     let s = TestServer::start(|_| {}).await;
     let data = cylinder_data(Some(6));

@@ -215,5 +215,16 @@ fn summary(output: &SolverOutput, seconds: f64) -> String {
         output.frames.len(),
         output.events.len()
     );
+    for r in &output.restarts {
+        let _ = writeln!(
+            s,
+            "restart seed {}: mean rms {:.3} % + roughness {:.3} % of the diagonal = {:.3} %{}",
+            r.seed,
+            100.0 * r.mean_rms,
+            100.0 * r.roughness,
+            100.0 * r.score,
+            if r.seed == output.seed { " (kept)" } else { "" }
+        );
+    }
     s
 }

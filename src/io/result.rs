@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{Real, RigidTransform};
-use crate::solver::{FrameResult, PartEvent, PartStatus, SolverOutput};
+use crate::solver::{FrameResult, PartEvent, PartStatus, RestartScore, SolverOutput};
 
 /// The summary of a solver run: parts, weights β, and every frame's transforms.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,6 +32,15 @@ pub struct ResultDocument {
     /// the end carry the last frame's. Absent from documents written before it existed.
     #[serde(default)]
     pub part_events: Vec<PartEvent>,
+    /// The seed of the solve kept: `params.seed`, or with `restarts` the seed of the
+    /// restart kept. Absent from documents written before it existed.
+    #[serde(default)]
+    pub seed: u64,
+    /// With `restarts` above 1, every whole solve run, in order: its `seed`, `mean_rms`
+    /// and `roughness` (fractions of the bounding-box diagonal) and `score` (their sum;
+    /// the least was kept). Empty otherwise.
+    #[serde(default)]
+    pub restarts: Vec<RestartScore>,
 }
 
 /// One part's spatial model.
@@ -124,6 +133,8 @@ impl ResultDocument {
             labels: output.labels(),
             frames: output.frames.iter().map(FrameSummary::new).collect(),
             part_events: output.events.clone(),
+            seed: output.seed,
+            restarts: output.restarts.clone(),
         }
     }
 }

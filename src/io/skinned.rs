@@ -1363,6 +1363,8 @@ mod tests {
             beta,
             frames,
             events: Vec::new(),
+            seed: 0,
+            restarts: Vec::new(),
         }
     }
 

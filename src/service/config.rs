@@ -28,6 +28,8 @@ pub const DEFAULT_MAX_CLUSTERS: usize = 64;
 pub const DEFAULT_MAX_ITERATIONS: usize = 1000;
 /// Default cap on `params.window`.
 pub const DEFAULT_MAX_WINDOW: usize = 10;
+/// Default cap on `params.restarts`: the solver's own.
+pub const DEFAULT_MAX_RESTARTS: usize = crate::solver::MAX_RESTARTS;
 /// Default cap on the queued jobs of one API key.
 pub const DEFAULT_MAX_QUEUED_JOBS_PER_KEY: usize = 100;
 /// Default cap on a resource name, in characters.
@@ -86,6 +88,9 @@ pub struct ServeArgs {
     /// Largest `params.window` of a job.
     #[arg(long, env = "RIGIDITY_MAX_WINDOW", default_value_t = DEFAULT_MAX_WINDOW)]
     pub max_window: usize,
+    /// Largest `params.restarts` of a job (each restart is a whole solve).
+    #[arg(long, env = "RIGIDITY_MAX_RESTARTS", default_value_t = DEFAULT_MAX_RESTARTS)]
+    pub max_restarts: usize,
     /// Queued jobs one API key may have at once; more is answered 429.
     #[arg(long, env = "RIGIDITY_MAX_QUEUED_JOBS_PER_KEY", default_value_t = DEFAULT_MAX_QUEUED_JOBS_PER_KEY)]
     pub max_queued_jobs_per_key: usize,
@@ -215,6 +220,8 @@ pub struct JobLimits {
     pub max_iterations: usize,
     /// Largest `params.window`.
     pub max_window: usize,
+    /// Largest `params.restarts`.
+    pub max_restarts: usize,
     /// Queued jobs per API key.
     pub max_queued_per_key: usize,
 }
@@ -225,6 +232,7 @@ impl Default for JobLimits {
             max_clusters: DEFAULT_MAX_CLUSTERS,
             max_iterations: DEFAULT_MAX_ITERATIONS,
             max_window: DEFAULT_MAX_WINDOW,
+            max_restarts: DEFAULT_MAX_RESTARTS,
             max_queued_per_key: DEFAULT_MAX_QUEUED_JOBS_PER_KEY,
         }
     }
@@ -306,6 +314,7 @@ impl TryFrom<&ServeArgs> for Config {
             ("--max-clusters", a.max_clusters),
             ("--max-iterations", a.max_iterations),
             ("--max-window", a.max_window),
+            ("--max-restarts", a.max_restarts),
             ("--max-queued-jobs-per-key", a.max_queued_jobs_per_key),
             ("--max-name-chars", a.max_name_chars),
         ];
@@ -327,6 +336,7 @@ impl TryFrom<&ServeArgs> for Config {
             max_clusters: a.max_clusters,
             max_iterations: a.max_iterations,
             max_window: a.max_window,
+            max_restarts: a.max_restarts,
             max_queued_per_key: a.max_queued_jobs_per_key,
         };
         c.max_name_chars = a.max_name_chars;

@@ -111,10 +111,12 @@ mod state;
 use thiserror::Error;
 
 pub use output::{
-    FrameResult, PartEvent, PartEventKind, PartModel, PartStatus, SolverOutput, StopReason,
+    FrameResult, PartEvent, PartEventKind, PartModel, PartStatus, RestartScore, SolverOutput,
+    StopReason,
 };
 pub use params::{
-    AUTO_CLUSTERS, CandidateSearch, MAX_FETCH, MAX_NEIGHBORS, SolverParams, expand_auto_clusters,
+    AUTO_CLUSTERS, CandidateSearch, MAX_FETCH, MAX_NEIGHBORS, MAX_RESTARTS, SolverParams,
+    expand_auto_clusters,
 };
 pub use sequence::MAX_RESEEDS;
 
@@ -160,9 +162,10 @@ pub enum SolverError {
 pub struct Progress {
     /// Sequence index of the frame that entered the window.
     pub frame_index: usize,
-    /// Processed frames whose EM has finished.
+    /// Processed frames whose EM has finished (counted on over the restarts).
     pub frames_done: usize,
-    /// Frames that will be processed in all (`ceil(frames / frame_step)`).
+    /// Frames that will be processed in all (`ceil(frames / frame_step)`, times
+    /// `restarts`).
     pub frames_total: usize,
     /// Iteration of the current frame's EM, from 1.
     pub iteration: usize,
@@ -223,7 +226,58 @@ pub fn solve(
     validate_input(mesh, frames)?;
     params.validate(mesh.vertices.len())?;
     let problem = state::Problem::new(&mesh.vertices, &mesh.triangles, frames, params);
-    sequence::run(&problem, observer)
+    if params.restarts <= 1 {
+        return sequence::run(&problem, params.seed, observer);
+    }
+    let mut best: Option<(Real, SolverOutput)> = None;
+    let mut scores = Vec::with_capacity(params.restarts);
+    for restart in 0..params.restarts {
+        let mut shifted = Restarted {
+            inner: &mut *observer,
+            restart,
+            restarts: params.restarts,
+        };
+        let seed = restart_seed(params.seed, restart);
+        let output = sequence::run(&problem, seed, &mut shifted)?;
+        let mean_rms = output.mean_rms() / problem.diag;
+        let roughness = output.roughness() / problem.diag;
+        let score = mean_rms + roughness;
+        scores.push(RestartScore {
+            seed,
+            mean_rms,
+            roughness,
+            score,
+        });
+        if best.as_ref().is_none_or(|(b, _)| score < *b) {
+            best = Some((score, output));
+        }
+    }
+    let mut best = best.expect("at least one restart").1;
+    best.restarts = scores;
+    Ok(best)
+}
+
+/// The seed of restart `r` (restart 0 runs from `seed` itself).
+fn restart_seed(seed: u64, r: usize) -> u64 {
+    seed.wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+/// An observer seen through restart `restart` of `restarts`: frames count on across the
+/// restarts, so that progress runs once from 0 to all of them.
+struct Restarted<'a> {
+    inner: &'a mut dyn Observer,
+    restart: usize,
+    restarts: usize,
+}
+
+impl Observer for Restarted<'_> {
+    fn on_iteration(&mut self, progress: &Progress) -> Control {
+        self.inner.on_iteration(&Progress {
+            frames_done: self.restart * progress.frames_total + progress.frames_done,
+            frames_total: self.restarts * progress.frames_total,
+            ..*progress
+        })
+    }
 }
 
 fn validate_input(mesh: &Mesh, frames: &[Frame]) -> Result<(), SolverError> {

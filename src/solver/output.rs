@@ -136,12 +136,55 @@ pub struct SolverOutput {
     pub frames: Vec<FrameResult>,
     /// Re-seeded and retired parts, in the order it happened.
     pub events: Vec<PartEvent>,
+    /// The seed of the solve this output is (one of the restarts' with `restarts` > 1).
+    pub seed: u64,
+    /// Every whole solve run with `restarts`, in order, and how well it fitted: the one
+    /// with the least mean rms is this output. Empty with `restarts` = 1.
+    pub restarts: Vec<RestartScore>,
+}
+
+/// One of the whole solves run with [`super::SolverParams::restarts`], and how it was
+/// judged: by `score`, the least wins (of equal ones, the first).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RestartScore {
+    /// Its seed.
+    pub seed: u64,
+    /// The mean over its frames of each frame's rms, as a fraction of the reference's
+    /// bounding-box diagonal: how far the observations are from the model.
+    pub mean_rms: Real,
+    /// The mean over its vertices and inner frames of `‖Y_v(f+1) − 2 Y_v(f) + Y_v(f−1)‖`
+    /// (the deformed mesh, consecutive processed frames), as a fraction of the diagonal:
+    /// how far each vertex is from where keeping its velocity would have put it.
+    pub roughness: Real,
+    /// `mean_rms + roughness`.
+    pub score: Real,
 }
 
 impl SolverOutput {
     /// β row of vertex `v` (sums to 1).
     pub fn beta_row(&self, v: usize) -> &[Real] {
         &self.beta[v * self.clusters..(v + 1) * self.clusters]
+    }
+
+    /// The mean over the frames of each frame's rms: how far the observations are from
+    /// the model (0 without frames).
+    pub fn mean_rms(&self) -> Real {
+        let n = self.frames.len().max(1) as Real;
+        self.frames.iter().map(|f| f.rms).sum::<Real>() / n
+    }
+
+    /// The mean over the vertices and the inner frames of the deformed mesh's second
+    /// difference, `‖Y_v(f+1) − 2 Y_v(f) + Y_v(f−1)‖`: how far each vertex is from where
+    /// keeping its velocity would have put it (0 with fewer than three frames).
+    pub fn roughness(&self) -> Real {
+        let (mut sum, mut count) = (0.0, 0usize);
+        for f in self.frames.windows(3) {
+            for ((a, b), c) in f[0].deformed.iter().zip(&f[1].deformed).zip(&f[2].deformed) {
+                sum += (c - 2.0 * b + a).norm();
+                count += 1;
+            }
+        }
+        if count == 0 { 0.0 } else { sum / count as Real }
     }
 
     /// The most likely part of every vertex (`argmax_k β_v(k)`).

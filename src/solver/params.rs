@@ -50,6 +50,21 @@ pub struct SolverParams {
     pub tolerance: Real,
     /// Seed of every random choice (k-means++ start, part re-seeding).
     pub seed: u64,
+    /// Whole solves run, each from its own seed (the first from `seed`), of which the one
+    /// with the least score is kept: the mean over the frames of the rms plus the
+    /// roughness of the deformed mesh (the mean distance of a vertex from where keeping
+    /// its velocity would have put it), both as fractions of the diagonal
+    /// ([`super::RestartScore`]). A start that goes wrong (k-means++ puts two limbs in one
+    /// part, say) leads the online stage somewhere the history refit cannot undo; the
+    /// data fit alone does not tell it from a good one (its parts slide along the observed
+    /// surface), its jerky motion does. Default 1. Measured on Fox *Run* through `synth
+    /// gltf` files with `"clusters": "auto"`: of 13 single solves (seeds 1-9 and the
+    /// restarts of seed 2), 4 broke the bounds (worst frame 5.0-9.9 %); the score
+    /// puts all 4 behind all 9 others (scores 1.37-2.68 % against 0.80-1.31 %), where the
+    /// rms alone put one of them (0.54 %) ahead of two that kept the bounds (0.58 %,
+    /// 0.59 %). With 4 restarts, seeds 1-3 give 1.01 / 1.32 / 0.89 % (one solve: 1.61 /
+    /// 8.00 / 0.89 %), each at 4 times the time.
+    pub restarts: usize,
     /// One motion noise σ shared by all parts (paper §6: "best and more stable").
     /// `false` gives every part its own σ_k. Default `true`.
     pub shared_variance: bool,
@@ -309,6 +324,7 @@ impl Default for SolverParams {
             history_refit: false,
             coverage_refit: false,
             registered_start: false,
+            restarts: 1,
         }
     }
 }
@@ -359,6 +375,8 @@ pub fn expand_auto_clusters(
     Ok(true)
 }
 
+/// The largest `restarts` accepted.
+pub const MAX_RESTARTS: usize = 8;
 /// The largest `neighbors` accepted.
 pub const MAX_NEIGHBORS: usize = 64;
 /// The largest `fetch` accepted.
@@ -391,6 +409,15 @@ impl SolverParams {
                 format!(
                     "must be at most `clusters` ({}), got {}",
                     self.clusters, self.initial_parts
+                ),
+            );
+        }
+        if !(1..=MAX_RESTARTS).contains(&self.restarts) {
+            return bad(
+                "restarts",
+                format!(
+                    "must be between 1 and {MAX_RESTARTS}, got {}",
+                    self.restarts
                 ),
             );
         }

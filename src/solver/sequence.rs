@@ -101,11 +101,12 @@ struct EntryRun {
 /// Runs the whole sequence.
 pub(crate) fn run(
     prob: &Problem,
+    seed: u64,
     observer: &mut dyn Observer,
 ) -> Result<SolverOutput, SolverError> {
     let params = prob.params;
     let k = prob.k;
-    let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut model = initial_model(prob, &mut rng);
     let processed: Vec<usize> = (0..prob.frames.len()).step_by(params.frame_step).collect();
     let total = processed.len();
@@ -294,6 +295,8 @@ pub(crate) fn run(
         beta: spatial.beta,
         frames,
         events,
+        seed,
+        restarts: Vec::new(),
     })
 }
 

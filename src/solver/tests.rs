@@ -491,3 +491,113 @@ fn the_history_refit_splits_a_part_that_moved_in_two() {
         before.rms
     );
 }
+
+#[test]
+fn restarts_keep_the_solve_that_fits_best_and_smoothest() {
+    let (mesh, frames, _) = hinged_bar(8, 0.08, 2);
+    let params = SolverParams {
+        clusters: 4,
+        seed: 5,
+        restarts: 3,
+        ..small_params()
+    };
+    let mut seen = Vec::new();
+    let out = solve(
+        &mesh,
+        &frames,
+        &params,
+        &mut FnObserver(|p: &Progress| {
+            seen.push(*p);
+            Control::Continue
+        }),
+    )
+    .unwrap();
+    // Progress runs once over the frames of all three solves.
+    assert!(seen.iter().all(|p| p.frames_total == 3 * 8));
+    assert!(
+        seen.windows(2)
+            .all(|w| w[0].frames_done <= w[1].frames_done)
+    );
+    assert_eq!(seen.last().unwrap().frames_done, 3 * 8 - 1);
+    // Every restart is reported, from its own seed, the first from `seed`.
+    assert_eq!(out.restarts.len(), 3);
+    assert_eq!(out.restarts[0].seed, 5);
+    let mut seeds: Vec<u64> = out.restarts.iter().map(|r| r.seed).collect();
+    seeds.dedup();
+    assert_eq!(seeds.len(), 3);
+    // The kept one has the least score, and is what a single solve from its seed gives.
+    let least = out
+        .restarts
+        .iter()
+        .copied()
+        .reduce(|a, b| if b.score < a.score { b } else { a })
+        .unwrap();
+    assert_eq!(out.seed, least.seed);
+    let diag = mesh.bbox().diagonal();
+    for r in &out.restarts {
+        assert!((r.score - (r.mean_rms + r.roughness)).abs() < 1e-15);
+        let single = solve(
+            &mesh,
+            &frames,
+            &SolverParams {
+                seed: r.seed,
+                restarts: 1,
+                ..params.clone()
+            },
+            &mut Silent,
+        )
+        .unwrap();
+        assert_eq!(single.seed, r.seed);
+        assert!(single.restarts.is_empty());
+        assert!((single.mean_rms() / diag - r.mean_rms).abs() < 1e-15);
+        assert!((single.roughness() / diag - r.roughness).abs() < 1e-15);
+        if r.seed == out.seed {
+            assert_eq!(
+                single,
+                SolverOutput {
+                    restarts: Vec::new(),
+                    ..out.clone()
+                }
+            );
+        }
+    }
+    // None of it is allowed out of range.
+    for bad in [0, MAX_RESTARTS + 1] {
+        let params = SolverParams {
+            restarts: bad,
+            ..params.clone()
+        };
+        assert!(matches!(
+            solve(&mesh, &frames, &params, &mut Silent),
+            Err(SolverError::InvalidParameter {
+                field: "restarts",
+                ..
+            })
+        ));
+    }
+}
+
+#[test]
+fn roughness_is_how_far_vertices_leave_their_velocity() {
+    let (mesh, frames, _) = hinged_bar(4, 0.05, 7);
+    let mut out = solve(&mesh, &frames, &small_params(), &mut Silent).unwrap();
+    // Every vertex moving at a constant velocity: no roughness.
+    for (f, frame) in out.frames.iter_mut().enumerate() {
+        frame.deformed = mesh
+            .vertices
+            .iter()
+            .map(|x| x + Vec3::new(0.1 * f as Real, 0.0, 0.0))
+            .collect();
+    }
+    assert!(out.roughness() < 1e-12);
+    // Frame 2 of 0-3 moved 0.3 off for every vertex: the second differences about frames
+    // 1 and 2 are 0.3 and 0.6, 0.45 on average.
+    for y in &mut out.frames[2].deformed {
+        y.y += 0.3;
+    }
+    assert!(
+        (out.roughness() - 0.45).abs() < 1e-12,
+        "{}",
+        out.roughness()
+    );
+}

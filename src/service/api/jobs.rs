@@ -188,6 +188,12 @@ pub struct ParamsDoc {
     /// Register each part's start on a new frame's points when it is off them, for fast
     /// motion (default false; true with `"clusters": "auto"`).
     registered_start: Option<bool>,
+    /// Whole solves run, each from its own seed (the first from `seed`), of which the one
+    /// with the least mean rms plus roughness (how far the deformed mesh's vertices are
+    /// from where keeping their velocity would put them) is kept; the result's `restarts`
+    /// lists them (default 1). The job's progress counts the frames of every solve.
+    #[schema(minimum = 1, maximum = 8)]
+    restarts: Option<usize>,
 }
 
 /// `clusters`: a count, or `"auto"`.
@@ -226,9 +232,10 @@ pub struct JobRequest {
 /// Progress of a job.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct ProgressDoc {
-    /// Processed frames whose EM has finished.
+    /// Processed frames whose EM has finished (with `restarts`, counted on over the
+    /// solves).
     pub frames_done: usize,
-    /// Frames to process in all.
+    /// Frames to process in all (every `frame_step`-th, once per restart).
     pub frames_total: usize,
     /// Iteration of the current frame's EM.
     pub iteration: usize,
@@ -422,6 +429,7 @@ fn check_param_caps(p: &SolverParams, caps: &JobLimits) -> ApiResult<()> {
             caps.max_iterations,
         ),
         ("window", "max_window", p.window, caps.max_window),
+        ("restarts", "max_restarts", p.restarts, caps.max_restarts),
     ];
     for (field, limit, value, max) in checks {
         if value > max {
@@ -450,7 +458,7 @@ fn check_param_caps(p: &SolverParams, caps: &JobLimits) -> ApiResult<()> {
         (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body over the route's limit (`limit`: `max_job_bytes`)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Unknown mesh or sequence (another key's counts as unknown), invalid parameter or one over a cap (`limit`: `max_clusters`, `max_iterations`, `max_window`), or an Idempotency-Key reused with another body; `errors` names the field",
+        (status = 422, description = "Unknown mesh or sequence (another key's counts as unknown), invalid parameter or one over a cap (`limit`: `max_clusters`, `max_iterations`, `max_window`, `max_restarts`), or an Idempotency-Key reused with another body; `errors` names the field",
          body = Problem, content_type = "application/problem+json"),
         (status = 429, description = "The key has `max_queued_jobs_per_key` jobs queued already; retry after `Retry-After` seconds",
          body = Problem, content_type = "application/problem+json",
@@ -573,8 +581,11 @@ pub async fn create_job(
     .bind(&mesh.id)
     .bind(&sequence.id)
     .bind(frame_count)
-    // What the solver will process: every `frame_step`-th frame.
-    .bind((frame_count as u64).div_ceil(solver_params.frame_step.max(1) as u64) as i64)
+    // What the solver will process: every `frame_step`-th frame, once per restart.
+    .bind(
+        ((frame_count as u64).div_ceil(solver_params.frame_step.max(1) as u64)
+            * solver_params.restarts.max(1) as u64) as i64,
+    )
     .bind(&params)
     .bind(&key)
     .bind(&hash)
@@ -863,7 +874,8 @@ async fn succeeded_job(state: &AppState, owner: &Owner, id: &str) -> ApiResult<J
         (status = 200, description = "The result document: `job_id`, `vertex_count`, `clusters`, \
           `parts`, `weights` (V rows of K), `labels`, `frames` (transforms, fit statistics and the \
           number of parts in use), `part_events` (parts re-seeded, retired, merged and split, \
-          with their frames)",
+          with their frames), `seed` (the seed of the solve kept) and `restarts` (with \
+          `params.restarts` above 1: every solve's `seed`, `mean_rms`, `roughness` and `score`)",
          body = Object),
         (status = 404, description = "No such job", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The job has not succeeded (yet)", body = Problem, content_type = "application/problem+json"),
