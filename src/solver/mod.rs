@@ -211,7 +211,10 @@ impl<F: FnMut(&Progress) -> Control> Observer for FnObserver<F> {
 
 /// Segments `mesh` into rigid parts and tracks them through `frames`.
 ///
-/// Runs on the current rayon thread pool (install a pool of the size you want).
+/// With `params.restarts` above 1 the whole solve runs once per restart, each from its own
+/// seed, and the output is the one with the least [`RestartScore::score`] (its `restarts`
+/// lists them all). Runs on the current rayon thread pool (install a pool of the size you
+/// want); the output is the same whatever its size.
 ///
 /// # Errors
 /// [`SolverError::InvalidParameter`], [`SolverError::InvalidMesh`],
