@@ -169,6 +169,45 @@ fn cesium_man_walk_is_tracked_against_its_posed_truth() {
     assert!(max < 0.035, "soft error max {:.2} %", max * 100.0);
 }
 
+/// Fox *Run* at 30 fps, every vertex observed, data seed 1: 35 frames, 22 joints.
+fn fox_run() -> rigidity::synth::SynthSequence {
+    use rigidity::synth::{SynthOptions, from_gltf};
+    let model = SkinnedModel::from_bytes(&model_bytes("Fox.glb"), &Limits::default()).unwrap();
+    let clip = model.clip_index("Run").expect("the Fox has a Run clip");
+    let opts = SynthOptions {
+        seed: 1,
+        ..Default::default()
+    };
+    from_gltf(&model, clip, 30.0, &opts)
+}
+
+/// `"clusters": "auto"` at W=2, `seed` and `restarts`, as the HTTP API expands it.
+fn auto(seed: u64, restarts: usize) -> rigidity::solver::SolverParams {
+    use rigidity::solver::{AUTO_CLUSTERS, expand_auto_clusters};
+    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": seed,
+                                      "restarts": restarts});
+    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
+    serde_json::from_value(auto).unwrap()
+}
+
+/// Solves `sequence` with `params`: the soft error's mean and max over the frames, and
+/// the output.
+fn soft_errors(
+    sequence: &rigidity::synth::SynthSequence,
+    params: &rigidity::solver::SolverParams,
+) -> (f64, f64, rigidity::solver::SolverOutput) {
+    use rigidity::evaluation::evaluate;
+    use rigidity::solver::{Silent, solve};
+    let output = solve(&sequence.mesh, &sequence.frames, params, &mut Silent).unwrap();
+    let soft: Vec<f64> = evaluate(sequence, &output)
+        .frames
+        .iter()
+        .map(|f| f.soft)
+        .collect();
+    let mean = soft.iter().sum::<f64>() / soft.len() as f64;
+    (mean, soft.iter().copied().fold(0.0, f64::max), output)
+}
+
 /// Fox *Run* (35 frames at 30 fps, 22 joints, every vertex observed, data seed 1) with
 /// `"clusters": "auto"` (solver seed 3) is tracked within the bounds, and
 /// `coverage_refit`, which `auto` turns on, is what brings it there. Measured: soft error
@@ -180,38 +219,18 @@ fn cesium_man_walk_is_tracked_against_its_posed_truth() {
 /// small.)
 #[test]
 fn fox_run_is_tracked_with_auto_and_the_coverage_refit_brings_it_within_bounds() {
-    use rigidity::evaluation::evaluate;
-    use rigidity::solver::{AUTO_CLUSTERS, Silent, SolverParams, expand_auto_clusters, solve};
-    use rigidity::synth::{SynthOptions, from_gltf};
+    use rigidity::solver::SolverParams;
 
-    let model = SkinnedModel::from_bytes(&model_bytes("Fox.glb"), &Limits::default()).unwrap();
-    let clip = model.clip_index("Run").expect("the Fox has a Run clip");
-    let opts = SynthOptions {
-        seed: 1,
-        ..Default::default()
-    };
-    let sequence = from_gltf(&model, clip, 30.0, &opts);
+    let sequence = fox_run();
     assert_eq!(sequence.frames.len(), 35);
-    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": 3});
-    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
-    let with: SolverParams = serde_json::from_value(auto).unwrap();
+    let with = auto(3, 1);
     assert!(with.coverage_refit);
     let without = SolverParams {
         coverage_refit: false,
         ..with.clone()
     };
-    let soft = |params: &SolverParams| -> (f64, f64) {
-        let output = solve(&sequence.mesh, &sequence.frames, params, &mut Silent).unwrap();
-        let soft: Vec<f64> = evaluate(&sequence, &output)
-            .frames
-            .iter()
-            .map(|f| f.soft)
-            .collect();
-        let mean = soft.iter().sum::<f64>() / soft.len() as f64;
-        (mean, soft.iter().copied().fold(0.0, f64::max))
-    };
-    let (mean, max) = soft(&with);
-    let (mean_without, max_without) = soft(&without);
+    let (mean, max, _) = soft_errors(&sequence, &with);
+    let (mean_without, max_without, _) = soft_errors(&sequence, &without);
     eprintln!(
         "Fox Run, auto: soft mean {:.2} %, max {:.2} %; without the coverage refit {:.2} %, {:.2} %",
         mean * 100.0,
@@ -226,47 +245,18 @@ fn fox_run_is_tracked_with_auto_and_the_coverage_refit_brings_it_within_bounds()
 
 /// Fox *Run* as above, solver seed 2, with `restarts` 4: the solve kept is the one whose
 /// score is least, and it is within the bounds. Measured: soft error mean 0.67 %,
-/// max 1.38 %, against one solve's 1.75 % and 2.67 % (the test prints both). Through
-/// `synth gltf` files and `run` one solve at this seed loses the front legs, worst frame
-/// 8.0 % (mean 3.9 %), and 4 restarts give 1.32 % (mean 0.68 %).
+/// max 1.38 %, against one solve's 1.75 % and 2.67 % (`auto(2, 1)`; restart 0 is that
+/// solve, so the test does not run it again). Through `synth gltf` files and `run` one
+/// solve at this seed loses the front legs, worst frame 8.0 % (mean 3.9 %), and 4
+/// restarts give 1.32 % (mean 0.68 %).
 #[test]
 fn fox_run_with_restarts_keeps_a_solve_within_bounds() {
-    use rigidity::evaluation::evaluate;
-    use rigidity::solver::{AUTO_CLUSTERS, Silent, SolverParams, expand_auto_clusters, solve};
-    use rigidity::synth::{SynthOptions, from_gltf};
-
-    let model = SkinnedModel::from_bytes(&model_bytes("Fox.glb"), &Limits::default()).unwrap();
-    let clip = model.clip_index("Run").expect("the Fox has a Run clip");
-    let opts = SynthOptions {
-        seed: 1,
-        ..Default::default()
-    };
-    let sequence = from_gltf(&model, clip, 30.0, &opts);
-    let soft = |params: &SolverParams| {
-        let output = solve(&sequence.mesh, &sequence.frames, params, &mut Silent).unwrap();
-        let soft: Vec<f64> = evaluate(&sequence, &output)
-            .frames
-            .iter()
-            .map(|f| f.soft)
-            .collect();
-        let mean = soft.iter().sum::<f64>() / soft.len() as f64;
-        (mean, soft.iter().copied().fold(0.0, f64::max), output)
-    };
-    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": 2, "restarts": 4});
-    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
-    let params: SolverParams = serde_json::from_value(auto).unwrap();
-    let (mean, max, output) = soft(&params);
-    let (single_mean, single_max, _) = soft(&SolverParams {
-        restarts: 1,
-        ..params.clone()
-    });
+    let (mean, max, output) = soft_errors(&fox_run(), &auto(2, 4));
     eprintln!(
-        "Fox Run, auto, seed 2: restarts 4 soft mean {:.2} %, max {:.2} % (kept seed {}); one solve {:.2} %, {:.2} %",
+        "Fox Run, auto, seed 2, restarts 4: soft mean {:.2} %, max {:.2} % (kept seed {})",
         mean * 100.0,
         max * 100.0,
         output.seed,
-        single_mean * 100.0,
-        single_max * 100.0
     );
     assert_eq!(output.restarts.len(), 4);
     let least = output
