@@ -136,9 +136,9 @@ fn run_learns_the_parts_with_clusters_auto_in_a_params_file() {
 }
 
 #[test]
-fn synth_gltf_poses_a_shared_model() {
+fn synth_gltf_poses_a_committed_model() {
     let dir = scratch("fox");
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/gltf-skinned/Fox.glb");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/models/Fox.glb");
     let out = ok(&[
         "synth",
         "gltf",

@@ -214,8 +214,8 @@ fn cylinder_part(n: usize) -> Mesh {
     }
 }
 
-/// Shared models small enough to mutate quickly (skins, animations, hierarchies).
-const SHARED_MODELS: [&str; 3] = ["SimpleSkin.gltf", "RiggedSimple.glb", "RiggedFigure.glb"];
+/// Committed models (`tests/data/models/`) small enough to mutate quickly (skins, animations, hierarchies).
+const MODELS: [&str; 3] = ["SimpleSkin.gltf", "RiggedSimple.glb", "RiggedFigure.glb"];
 
 fn gltf_seeds() -> Vec<Vec<u8>> {
     let tetra = tetrahedron();
@@ -225,12 +225,12 @@ fn gltf_seeds() -> Vec<Vec<u8>> {
         gltf_json(&tetra),
         gltf_json(&cylinder_part(108)),
     ];
-    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/gltf-skinned");
-    for name in SHARED_MODELS {
-        match std::fs::read(shared.join(name)) {
-            Ok(bytes) => seeds.push(bytes),
-            Err(e) => eprintln!("fuzz gltf: seed {name} skipped ({e})"),
-        }
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/models");
+    for name in MODELS {
+        let path = models.join(name);
+        let bytes = std::fs::read(&path)
+            .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+        seeds.push(bytes);
     }
     seeds
 }

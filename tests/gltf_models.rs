@@ -1,4 +1,4 @@
-//! The real skinned, animated models in `../shared/data/gltf-skinned/` (see its README for
+//! The real skinned, animated models in `tests/data/models/` (see its README for
 //! their sources and licenses): they load with the expected counts, and posing them with
 //! their own skin and animation keeps rigid vertices rigid.
 
@@ -10,7 +10,7 @@ use rigidity::io::pose::SkinnedModel;
 
 fn model_bytes(name: &str) -> Vec<u8> {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/gltf-skinned")
+        .join("tests/data/models")
         .join(name);
     std::fs::read(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()))
 }

@@ -234,17 +234,17 @@ fn the_cylinder_glb_reads_back_to_the_deformed_mesh() {
     assert!(error <= 1e-4, "read-back error {error:.2e} of the diagonal");
 }
 
-/// A real model end to end: a clip of a shared skinned model, posed with its own skin,
+/// A real model end to end: a clip of a committed skinned model, posed with its own skin,
 /// solved, exported; the export passes the validator and reads back to the solver's
 /// deformed vertices (K ≤ 4, so the GLB's top-4 weights are all of β).
 #[test]
 fn real_models_export_valid_glbs_that_read_back() {
     use rigidity::io::{Limits, pose::SkinnedModel};
     use rigidity::synth::from_gltf;
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/gltf-skinned");
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/models");
     let mut files = Vec::new();
     for (name, clip, clusters) in [("RiggedSimple.glb", "#0", 2), ("Fox.glb", "Walk", 4)] {
-        let bytes = std::fs::read(data.join(name)).expect("shared model");
+        let bytes = std::fs::read(data.join(name)).expect("committed model");
         let model = SkinnedModel::from_bytes(&bytes, &Limits::default()).unwrap();
         let c = model.clip_index(clip).unwrap();
         let seq = from_gltf(&model, c, 30.0, &SynthOptions::default());

@@ -22,6 +22,7 @@ mod arm;
 mod cylinder;
 mod dancer;
 mod gltf;
+mod remesh;
 
 pub use arm::arm;
 pub use cylinder::cylinder;
