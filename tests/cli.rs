@@ -40,7 +40,15 @@ fn synth_run_eval_reproduces_the_cylinder() {
     let dir = scratch("cylinder");
     let (data, result) = (dir.join("data"), dir.join("result"));
     let s = |p: &Path| p.to_str().unwrap().to_owned();
-    ok(&["synth", "cylinder", "--out", &s(&data)]);
+    // The walk-through's capture: the paper's, every vertex observed exactly.
+    ok(&[
+        "synth",
+        "cylinder",
+        "--capture",
+        "vertices",
+        "--out",
+        &s(&data),
+    ]);
     for f in ["mesh.glb", "sequence.json", "truth.json"] {
         assert!(data.join(f).is_file(), "{f}");
     }

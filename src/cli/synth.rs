@@ -1,4 +1,4 @@
-//! `rigidity synth cylinder|dancer|gltf --out DIR`: a capture session with known answers,
+//! `rigidity synth cylinder|dancer|arm|creature|gltf --out DIR`: a capture session with known answers,
 //! as `mesh.glb` (the reference), `sequence.json` (the observations) and `truth.json`.
 
 use std::path::PathBuf;
@@ -9,16 +9,26 @@ use rigidity::io::frames::{Sequence, write_sequence_json};
 use rigidity::io::pose::SkinnedModel;
 use rigidity::io::skinned::write_mesh_glb;
 use rigidity::synth::{
-    SynthOptions, SynthSequence, TruthDocument, arm, cylinder, dancer, from_gltf,
+    Capture, CreatureOptions, SynthOptions, SynthSequence, TruthDocument, arm, creature, cylinder,
+    dancer, from_gltf,
 };
 
 /// Options of `rigidity synth`.
 #[derive(clap::Args, Debug)]
 pub struct SynthArgs {
     /// `cylinder` (the paper's §6.1), `dancer` (13 parts, 200 frames), `arm` (5 boxes as one
-    /// surface, 185 frames) or `gltf` (any
-    /// skinned, animated glTF: give --model and --animation).
+    /// surface, 185 frames), `creature` (a procedural creature of 3–16 parts, a different
+    /// one per seed) or `gltf` (any skinned, animated glTF: give --model and --animation).
     pub dataset: String,
+    /// `creature`: which creature (default: --seed).
+    #[arg(long)]
+    pub creature: Option<u64>,
+    /// `creature`: vertices of the mesh, about.
+    #[arg(long, default_value_t = 2000)]
+    pub vertices: usize,
+    /// `creature`: frames.
+    #[arg(long, default_value_t = 60)]
+    pub frames: usize,
     /// Directory to write mesh.glb, sequence.json and truth.json into (created).
     #[arg(long)]
     pub out: PathBuf,
@@ -45,15 +55,21 @@ pub struct ObservationArgs {
     /// Fraction of each frame's points that are outliers, in [0, 1).
     #[arg(long, default_value_t = 0.0)]
     pub outliers: f64,
-    /// Fraction of the vertices observed per frame, in (0, 1].
+    /// Where the points come from: `surface` (area-uniform on the triangles), `cameras`
+    /// (what --cameras depth sensors around the subject see, noise along their rays) or
+    /// `vertices` (at the vertices, the paper's synthetic experiments).
+    #[arg(long, default_value_t = Capture::Surface)]
+    pub capture: Capture,
+    /// `--capture cameras`: the number of sensors, evenly spaced around the subject.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    pub cameras: u32,
+    /// Inlier points per frame as a fraction of the vertex count, in (0, 1] (vertices:
+    /// a random subset of them).
     #[arg(long, default_value_t = 1.0)]
     pub keep: f64,
     /// Exact number of inlier points per frame (overrides --keep).
     #[arg(long)]
     pub points: Option<usize>,
-    /// Sample points on the surface instead of at vertices.
-    #[arg(long)]
-    pub surface: bool,
     /// Seed of all randomness.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -74,7 +90,8 @@ impl ObservationArgs {
             outliers: self.outliers,
             keep: self.keep,
             points_per_frame: self.points,
-            surface_sampling: self.surface,
+            capture: self.capture,
+            cameras: self.cameras as usize,
             seed: self.seed,
             ..SynthOptions::default()
         })
@@ -88,8 +105,21 @@ pub fn run(a: &SynthArgs) -> anyhow::Result<()> {
         "cylinder" => cylinder(&opts),
         "dancer" => dancer(&opts),
         "arm" => arm(&opts),
+        "creature" => {
+            if !(100..=200_000).contains(&a.vertices) || a.frames == 0 {
+                bail!("--vertices must be in 100..=200000 and --frames positive");
+            }
+            let shape = CreatureOptions {
+                seed: a.creature.unwrap_or(opts.seed),
+                vertices: a.vertices,
+                frames: a.frames,
+            };
+            creature(&shape, &opts)
+        }
         "gltf" => from_model(a, &opts)?,
-        other => bail!("unknown dataset `{other}` (expected cylinder, dancer, arm or gltf)"),
+        other => {
+            bail!("unknown dataset `{other}` (expected cylinder, dancer, arm, creature or gltf)")
+        }
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     super::write(&a.out, "mesh.glb", &write_mesh_glb(&sequence.mesh))?;

@@ -158,6 +158,7 @@ pub fn arm(opts: &SynthOptions) -> SynthSequence {
         PART_NAMES.iter().map(|s| s.to_string()).collect(),
         labels,
         transforms,
+        Vec3::z(),
         &opts,
     )
 }

@@ -94,6 +94,7 @@ pub fn cylinder(opts: &SynthOptions) -> SynthSequence {
         vec!["bottom".into(), "middle".into(), "top".into()],
         labels,
         transforms,
+        Vec3::z(),
         opts,
     )
 }

@@ -557,6 +557,7 @@ pub fn dancer(opts: &SynthOptions) -> SynthSequence {
         PART_NAMES.iter().map(|s| s.to_string()).collect(),
         labels,
         transforms,
+        Vec3::z(),
         &opts,
     )
 }

@@ -1,7 +1,7 @@
 //! A synthetic sequence from a real skinned, animated glTF: the model posed by its own skin
 //! and one of its clips (see [`crate::io::pose`]).
 
-use crate::geometry::{Mesh, Real};
+use crate::geometry::{Mesh, Real, Vec3};
 use crate::io::pose::SkinnedModel;
 use crate::synth::{SynthOptions, SynthSequence, assemble_posed};
 
@@ -53,6 +53,15 @@ pub fn from_gltf(
         None => format!("gltf:#{clip}"),
     };
     assemble_posed(
-        &name, mesh, part_names, labels, transforms, positions, fps, opts,
+        &name,
+        mesh,
+        part_names,
+        labels,
+        transforms,
+        positions,
+        fps,
+        // glTF is Y-up.
+        Vec3::y(),
+        opts,
     )
 }
