@@ -8,6 +8,7 @@
 //!     --sequence data/sequence.json --clusters 3 --window 3 --out result/ \
 //!     && rigidity eval --result result/ --truth data/truth.json
 //! rigidity synth gltf --model Fox.glb --animation Run --out fox/
+//! rigidity bench accuracy --quick
 //! rigidity serve --bind 127.0.0.1:8080 --database rigidity.sqlite3
 //! ```
 
@@ -42,6 +43,8 @@ enum Command {
     Run(cli::run::RunArgs),
     /// Score what `run` wrote against what `synth` wrote.
     Eval(cli::eval::EvalArgs),
+    /// Run the accuracy suite: many shapes, captures and seeds, against ground truth.
+    Bench(cli::bench::BenchArgs),
     /// Run the HTTP service (also what plain `rigidity` does).
     Serve(rigidity::service::ServeArgs),
 }
@@ -153,6 +156,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Synth(a)) => cli::synth::run(&a),
         Some(Command::Run(a)) => cli::run::run(&a),
         Some(Command::Eval(a)) => cli::eval::run(&a),
+        Some(Command::Bench(a)) => cli::bench::run(&a),
         Some(Command::Serve(a)) => rigidity::service::serve_blocking(a),
         None => rigidity::service::serve_blocking(rigidity::service::ServeArgs::from_env()),
     }

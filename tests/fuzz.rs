@@ -228,8 +228,8 @@ fn gltf_seeds() -> Vec<Vec<u8>> {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/models");
     for name in MODELS {
         let path = models.join(name);
-        let bytes = std::fs::read(&path)
-            .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+        let bytes =
+            std::fs::read(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
         seeds.push(bytes);
     }
     seeds

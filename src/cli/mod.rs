@@ -1,7 +1,9 @@
 //! The offline subcommands: `synth` (make a capture session with known answers), `run`
-//! (solve one from files), `eval` (score a run against the truth). Each reads and writes
+//! (solve one from files), `eval` (score a run against the truth), `bench` (the accuracy
+//! suite). Each reads and writes
 //! files and calls into the library; nothing here computes.
 
+pub mod bench;
 pub mod eval;
 pub mod run;
 pub mod synth;
