@@ -155,7 +155,8 @@ fn load_models(
     Ok(models)
 }
 
-/// The commit the working tree is at, `+` if it has changes; `unknown` outside git.
+/// The commit the working tree is at, `+` if its code or models have changes; `unknown`
+/// outside git.
 fn commit() -> String {
     let git = |args: &[&str]| {
         std::process::Command::new("git")
@@ -167,8 +168,17 @@ fn commit() -> String {
     };
     match git(&["rev-parse", "--short=10", "HEAD"]) {
         Some(hash) => {
-            let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
-                .is_some_and(|s| !s.is_empty());
+            // What the figures depend on: the code, the locked crates, the models.
+            let dirty = git(&[
+                "status",
+                "--porcelain",
+                "--",
+                "src",
+                "Cargo.toml",
+                "Cargo.lock",
+                "tests/data/models",
+            ])
+            .is_some_and(|s| !s.is_empty());
             if dirty { format!("{hash}+") } else { hash }
         }
         None => "unknown".to_owned(),
