@@ -338,6 +338,13 @@ pub struct SolveScore {
     pub soft_mean: Real,
     /// The worst frame's soft error.
     pub soft_worst: Real,
+    /// The index of that frame.
+    pub worst_frame: usize,
+    /// The true part worst tracked in that frame (by the soft error of its vertices), and
+    /// that error.
+    pub worst_part: (String, Real),
+    /// The first frame over [`FAILURE_THRESHOLD`], if any.
+    pub first_failure: Option<usize>,
     /// The worst frame's hard error (each vertex by its most likely part).
     pub hard_worst: Real,
     /// The worst frame's distance to the true surface.
@@ -380,6 +387,9 @@ pub fn run_solve(
         ari: 0.0,
         soft_mean: 1.0,
         soft_worst: 1.0,
+        worst_frame: 0,
+        worst_part: (String::new(), 1.0),
+        first_failure: None,
         hard_worst: 1.0,
         surface_worst: 1.0,
         frame0: 1.0,
@@ -406,6 +416,13 @@ pub fn run_solve(
     let seconds = start.elapsed().as_secs_f64();
     let eval = evaluate(&seq, &out);
     let softs: Vec<Real> = eval.frames.iter().map(|f| f.soft).collect();
+    let worst = eval
+        .frames
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.soft.total_cmp(&b.1.soft))
+        .map_or(0, |(i, _)| i);
+    let worst_part = worst_part(&seq, &out.frames[worst].deformed, out.frames[worst].index);
     let mut labels = out.labels();
     labels.sort_unstable();
     labels.dedup();
@@ -414,6 +431,9 @@ pub fn run_solve(
         ari: eval.ari,
         soft_mean: softs.iter().sum::<Real>() / softs.len().max(1) as Real,
         soft_worst: eval.max_soft(),
+        worst_frame: out.frames[worst].index,
+        worst_part,
+        first_failure: eval.first_failure(),
         hard_worst: eval.max_hard(),
         surface_worst: eval.max_surface(),
         frame0: eval.frames.first().map_or(1.0, |f| f.soft),
@@ -426,6 +446,33 @@ pub fn run_solve(
         seconds,
         error: None,
     }
+}
+
+/// The true part whose vertices `deformed` puts furthest from the truth of `frame` (RMS,
+/// as a fraction of the diagonal).
+fn worst_part(
+    seq: &SynthSequence,
+    deformed: &[crate::geometry::Vec3],
+    frame: usize,
+) -> (String, Real) {
+    let parts = seq.truth.part_count;
+    let (mut sum, mut count) = (vec![0.0; parts], vec![0usize; parts]);
+    for ((y, x), &k) in deformed
+        .iter()
+        .zip(&seq.truth.positions[frame])
+        .zip(&seq.truth.labels)
+    {
+        sum[k] += (y - x).norm_squared();
+        count[k] += 1;
+    }
+    let diagonal = seq.mesh.bbox().diagonal();
+    (0..parts)
+        .filter(|&k| count[k] > 0)
+        .map(|k| (k, (sum[k] / count[k] as Real).sqrt() / diagonal))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or((String::new(), 0.0), |(k, e)| {
+            (seq.truth.part_names[k].clone(), e)
+        })
 }
 
 fn solve_sequence(
@@ -737,13 +784,38 @@ pub fn case_table(report: &Report) -> String {
     s
 }
 
-/// The `worst` solves by worst frame, for reports: case, capture, clusters, seed, worst
-/// frame, ARI.
+/// The `worst` solves by worst frame, worst first.
 pub fn worst_solves(report: &Report, worst: usize) -> Vec<&SolveScore> {
     let mut v: Vec<&SolveScore> = report.scores.iter().collect();
     v.sort_by(|a, b| b.soft_worst.total_cmp(&a.soft_worst));
     v.truncate(worst);
     v
+}
+
+/// The `worst` solves as a Markdown table: where each is worst, and which part.
+pub fn worst_table(report: &Report, worst: usize) -> String {
+    let mut s = String::from(
+        "| case | capture | clusters | seed | worst frame % (index) | first failure | worst part there (its error %) | ARI | parts (true) |\n\
+         |---|---|---|---:|---|---:|---|---:|---|\n",
+    );
+    for w in worst_solves(report, worst) {
+        s += &format!(
+            "| {} | {} | {} | {} | {} ({}) | {} | {} ({:.1}) | {:.3} | {} ({}) |\n",
+            report.matrix.cases[w.solve.case].name,
+            w.solve.capture,
+            w.solve.clusters.name(),
+            w.solve.seed,
+            pct(w.soft_worst),
+            w.worst_frame,
+            w.first_failure.map_or("—".to_owned(), |f| f.to_string()),
+            w.worst_part.0,
+            100.0 * w.worst_part.1,
+            w.ari,
+            w.parts,
+            w.true_parts
+        );
+    }
+    s
 }
 
 #[cfg(test)]
@@ -812,6 +884,9 @@ mod tests {
             ari: 1.0 - soft_worst,
             soft_mean: soft_worst / 2.0,
             soft_worst,
+            worst_frame: 0,
+            worst_part: ("p".into(), soft_worst),
+            first_failure: None,
             hard_worst: soft_worst,
             surface_worst: soft_worst,
             frame0: 0.0,

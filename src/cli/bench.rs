@@ -89,28 +89,44 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
         .expect("a valid template"),
     );
     let start = Instant::now();
-    let scores = {
-        suite::run(&matrix, &models, jobs, threads, &|s| {
-            let case = &matrix.cases[s.solve.case].name;
-            let outcome = match &s.error {
-                Some(e) => format!("error: {e}"),
-                None => format!("worst frame {:.2} %", 100.0 * s.soft_worst),
-            };
-            bar.set_message(format!(
-                "{case} {} {} seed {}: {outcome}",
-                s.solve.capture,
-                s.solve.clusters.name(),
-                s.solve.seed
-            ));
-            bar.inc(1);
-        })
-    };
+    // Where stderr is not a terminal (CI logs, a redirect) the bar is hidden: a line per
+    // solve says the same.
+    let plain = bar.is_hidden();
+    let total = matrix.solves.len();
+    let scores = suite::run(&matrix, &models, jobs, threads, &|s| {
+        let case = &matrix.cases[s.solve.case].name;
+        let outcome = match &s.error {
+            Some(e) => format!("error: {e}"),
+            None => format!(
+                "worst frame {:.2} %, {:.0} s",
+                100.0 * s.soft_worst,
+                s.seconds
+            ),
+        };
+        let line = format!(
+            "{case} {} {} seed {}: {outcome}",
+            s.solve.capture,
+            s.solve.clusters.name(),
+            s.solve.seed
+        );
+        bar.inc(1);
+        if plain {
+            eprintln!(
+                "[{}/{total} {:.0} s] {line}",
+                bar.position(),
+                start.elapsed().as_secs_f64()
+            );
+        } else {
+            bar.set_message(line);
+        }
+    });
     bar.finish();
     let wall = start.elapsed().as_secs_f64();
     let report = suite::summarise(matrix, scores);
 
     println!("{}", suite::aggregate_table(&report));
     println!("{}", suite::case_table(&report));
+    println!("{}", suite::worst_table(&report, 10));
     let errors: Vec<&String> = report
         .scores
         .iter()
@@ -202,28 +218,14 @@ fn markdown(report: &Report, a: &BenchArgs, jobs: usize, wall: f64) -> String {
          `src/suite.rs`.\n\n\
          ## Aggregates\n\n{}\n\
          ## Every case (median / worst over seeds)\n\n{}\n\
-         ## The ten worst solves\n\n\
-         | case | capture | clusters | seed | worst frame % | ARI | parts (true) |\n\
-         |---|---|---|---:|---:|---:|---|\n",
+         ## The ten worst solves\n\n{}",
         commit(),
         report.scores.len(),
         wall / 60.0,
         suite::aggregate_table(report),
         suite::case_table(report),
+        suite::worst_table(report, 10),
     );
-    for w in suite::worst_solves(report, 10) {
-        s += &format!(
-            "| {} | {} | {} | {} | {:.2} | {:.3} | {} ({}) |\n",
-            report.matrix.cases[w.solve.case].name,
-            w.solve.capture,
-            w.solve.clusters.name(),
-            w.solve.seed,
-            100.0 * w.soft_worst,
-            w.ari,
-            w.parts,
-            w.true_parts
-        );
-    }
     s += &format!(
         "\n## How to read it\n\n\
          Every solve generates its case's sequence, observes it with one capture, solves it \
@@ -236,7 +238,8 @@ fn markdown(report: &Report, a: &BenchArgs, jobs: usize, wall: f64) -> String {
          its axis); *frame 0* is the first frame's soft error, where every true motion is \
          the identity. A *failure* is a solve with a frame over {:.0} %. *ARI* is the \
          adjusted Rand index of the segmentation against the true parts. Outlier precision \
-         and recall are pooled over a solve's frames (`vertices` has no outliers, so 1).\n\n\
+         and recall are pooled over a solve's frames (`vertices` has no outliers: —). The worst \
+         part is the true part whose vertices are furthest off in the worst frame.\n\n\
          Captures: `surface` — {} points per frame area-uniform on the surface, {:.1} % \
          noise, {:.0} % outliers in the capture volume; `cameras` — what 3 fixed depth \
          sensors see (ray-cast visibility, noise along each ray), same points, noise and \

@@ -705,33 +705,44 @@ mod tests {
     }
 
     #[test]
-    fn noise_has_the_requested_standard_deviation() {
-        let o = SynthOptions {
-            noise: 0.01,
-            shuffle: false,
-            ..opts()
-        };
-        let s = cylinder(&o);
-        let diag = s.mesh.bbox().diagonal();
-        let mut sum = 0.0;
-        let mut sum_sq = 0.0;
-        let mut n = 0.0;
-        for (frame, truth) in s.frames.iter().zip(&s.truth.positions) {
-            for (p, t) in frame.points.iter().zip(truth) {
-                for c in (p - t).iter() {
-                    sum += c;
-                    sum_sq += c * c;
+    fn noise_has_the_requested_standard_deviation_on_every_axis() {
+        // The same seed with and without noise: a frame's samples are drawn before its
+        // noise, so in frame 0 the difference is the noise alone (at the vertices, or on
+        // the surface; later frames draw other samples once noise was drawn).
+        for capture in [Capture::Vertices, Capture::Surface] {
+            let exact = SynthOptions {
+                capture,
+                points_per_frame: Some(20_000),
+                shuffle: false,
+                ..opts()
+            };
+            let o = SynthOptions {
+                noise: 0.01,
+                ..exact.clone()
+            };
+            let (s, e) = (cylinder(&o), cylinder(&exact));
+            let diag = s.mesh.bbox().diagonal();
+            let mut sum = Vec3::zeros();
+            let mut sum_sq = Vec3::zeros();
+            let mut n = 0.0;
+            for (frame, truth) in s.frames.iter().zip(&e.frames).take(1) {
+                for (p, t) in frame.points.iter().zip(&truth.points) {
+                    let d = p - t;
+                    sum += d;
+                    sum_sq += d.component_mul(&d);
                     n += 1.0;
                 }
             }
+            for axis in 0..3 {
+                let std = (sum_sq[axis] / n).sqrt();
+                assert!(
+                    (std / (0.01 * diag) - 1.0).abs() < 0.03,
+                    "{capture}, axis {axis}: std {std}, expected {}",
+                    0.01 * diag
+                );
+                assert!((sum[axis] / n).abs() < 0.001 * diag);
+            }
         }
-        let std = (sum_sq / n).sqrt();
-        assert!(
-            (std / (0.01 * diag) - 1.0).abs() < 0.02,
-            "std {std}, expected {}",
-            0.01 * diag
-        );
-        assert!((sum / n).abs() < 0.001 * diag);
     }
 
     #[test]
