@@ -147,11 +147,12 @@ pub struct Matrix {
 
 /// Creatures of the full suite, seeds `0..FULL_CREATURES`.
 pub const FULL_CREATURES: u64 = 20;
-/// Frames of a creature's sequence (1.3 s: every joint's slowest wave still turns).
-pub const CREATURE_FRAMES: usize = 40;
-/// The longest stretch of a clip solved in the full suite (1.3 s at 30 fps): with the
-/// creatures' length, what keeps the full suite to about an hour on two cores.
-pub const FULL_FRAMES: usize = 40;
+/// Frames of a creature's sequence (one second at 30 fps): with [`FULL_FRAMES`], what
+/// keeps the full suite to about an hour on two cores.
+pub const CREATURE_FRAMES: usize = 30;
+/// The longest stretch of a real model's clip solved in the full suite (one second at
+/// 30 fps; the Fox's *Walk* is 22 frames, the robot's *Running* and *Walking* 29).
+pub const FULL_FRAMES: usize = 30;
 /// Solver and data seeds of the full suite.
 pub const FULL_SEEDS: [u64; 3] = [1, 2, 3];
 
@@ -161,8 +162,9 @@ pub const FULL_SEEDS: [u64; 3] = [1, 2, 3];
 /// The full suite solves every case under every capture with `auto` at every seed of
 /// [`FULL_SEEDS`], and with the true count under the `surface` capture only (the count
 /// matters less than the capture, and the true-count solves would double the time).
-/// Creatures alternate in size: every fifth is fine ([`FINE_VERTICES`]), the others
-/// coarse (1–2 k vertices, as game assets are).
+/// Creatures alternate in size: every tenth is fine ([`FINE_VERTICES`]), the others
+/// coarse (1–1.5 k vertices, as game assets are). The dancer keeps 40 frames and the arm
+/// 60, which its four joints need to have all started.
 pub fn matrix(quick: bool) -> Matrix {
     let model = |name: &str, file: &str, clip: &str, frames: usize| Case {
         name: name.to_owned(),
@@ -227,8 +229,8 @@ pub fn matrix(quick: bool) -> Matrix {
         model("cesiumman", "CesiumMan.glb", "#0", f),
         model("riggedfigure", "RiggedFigure.glb", "#0", f),
         synthetic("cylinder", Source::Cylinder, 22),
-        synthetic("dancer", Source::Dancer, f),
-        synthetic("arm", Source::Arm, f),
+        synthetic("dancer", Source::Dancer, 40),
+        synthetic("arm", Source::Arm, 60),
     ];
     cases.extend(
         (0..FULL_CREATURES)
@@ -262,13 +264,13 @@ pub fn matrix(quick: bool) -> Matrix {
 /// Vertices of the fine creatures.
 pub const FINE_VERTICES: usize = 10_000;
 
-/// A creature's vertex count in the full suite: every fifth fine, the others coarse,
-/// from 1 k to 2 k.
+/// A creature's vertex count in the full suite: every tenth fine, the others coarse,
+/// 1 k or 1.5 k.
 fn creature_vertices(seed: u64) -> usize {
-    if seed % 5 == 4 {
+    if seed % 10 == 9 {
         FINE_VERTICES
     } else {
-        1000 + 500 * (seed % 3) as usize
+        1000 + 500 * (seed % 2) as usize
     }
 }
 
