@@ -148,6 +148,10 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
         let text = markdown(&report, a, jobs, wall);
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
+    // A solve that gives no result is a defect, not a score: CI must see it.
+    if !errors.is_empty() {
+        bail!("{} solves gave no result", errors.len());
+    }
     Ok(())
 }
 
