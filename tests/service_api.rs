@@ -627,3 +627,113 @@ async fn every_error_class_is_problem_json() {
     assert_eq!(s.get("/readyz").await.status().as_u16(), 200);
     s.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stored_frames_and_mesh_bytes_come_back_as_uploaded() {
+    let s = TestServer::start(|_| {}).await;
+    let data = cylinder_data(Some(3));
+    let glb = rigidity::io::skinned::write_mesh_glb(&data.mesh);
+    let mesh = upload_mesh(&s.client, &s.base, &data).await;
+    let seq = upload_sequence(&s.client, &s.base, &data.frames).await;
+
+    // The mesh: the same bytes, the same type, the sha256 the listing gives.
+    let r = s.get(&format!("/v1/meshes/{mesh}/content")).await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(content_type(&r), "model/gltf-binary");
+    assert_eq!(r.bytes().await.unwrap().as_ref(), glb.as_slice());
+    assert_problem(s.get("/v1/meshes/nope/content").await, 404).await;
+
+    // A frame as JSON: its points in upload order, the f32 the store keeps (compared as f32:
+    // serde_json's default float parsing may be an ulp off in f64).
+    let doc = s.get_json(&format!("/v1/sequences/{seq}/frames/2")).await;
+    assert_eq!(doc["index"], json!(2));
+    let points = doc["points"].as_array().unwrap();
+    assert_eq!(points.len(), data.frames[2].points.len());
+    for (p, q) in points.iter().zip(&data.frames[2].points) {
+        for (a, b) in p.as_array().unwrap().iter().zip([q.x, q.y, q.z]) {
+            assert_eq!(a.as_f64().unwrap() as f32, b as f32);
+        }
+    }
+    // The same frame raw: little-endian f32 x, y, z.
+    let r = s
+        .client
+        .get(s.url(&format!("/v1/sequences/{seq}/frames/2")))
+        .header("accept", "application/octet-stream")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(content_type(&r), "application/octet-stream");
+    let time: f64 = r.headers()["x-frame-time"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(time, doc["time"].as_f64().unwrap());
+    let raw = r.bytes().await.unwrap();
+    let expected: Vec<u8> = data.frames[2]
+        .points
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z])
+        .flat_map(|c| (c as f32).to_le_bytes())
+        .collect();
+    assert_eq!(raw.as_ref(), expected.as_slice());
+    // A frame it does not have says how many it has; an unknown sequence is a 404 too.
+    let p = assert_problem(s.get(&format!("/v1/sequences/{seq}/frames/3")).await, 404).await;
+    assert!(p["detail"].as_str().unwrap().contains("has 3"), "{p}");
+    assert_problem(s.get("/v1/sequences/nope/frames/0").await, 404).await;
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn listings_run_newest_first_on_request() {
+    let s = TestServer::start(|_| {}).await;
+    let data = cylinder_data(Some(2));
+    let mut meshes = Vec::new();
+    for _ in 0..3 {
+        meshes.push(upload_mesh(&s.client, &s.base, &data).await);
+    }
+    let ids = |page: &Value| -> Vec<String> {
+        page["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["id"].as_str().unwrap().to_owned())
+            .collect()
+    };
+    let oldest = s.get_json("/v1/meshes").await;
+    assert_eq!(ids(&oldest), meshes);
+    // Newest first, two pages of two and one: the token goes on in that order.
+    let first = s.get_json("/v1/meshes?order=newest&page_size=2").await;
+    assert_eq!(ids(&first), vec![meshes[2].clone(), meshes[1].clone()]);
+    let token = first["next_page_token"].as_str().unwrap();
+    let second = s
+        .get_json(&format!(
+            "/v1/meshes?order=newest&page_size=2&page_token={token}"
+        ))
+        .await;
+    assert_eq!(ids(&second), vec![meshes[0].clone()]);
+    assert!(second["next_page_token"].is_null());
+    // The same for jobs (with a status filter) and sequences.
+    let seq = upload_sequence(&s.client, &s.base, &data.frames).await;
+    let mut jobs = Vec::new();
+    for m in &meshes {
+        let job = submit(&s.client, &s.base, m, &seq, quick_params()).await;
+        jobs.push(job["id"].as_str().unwrap().to_owned());
+    }
+    let newest = s.get_json("/v1/jobs?order=newest").await;
+    let mut expected = jobs.clone();
+    expected.reverse();
+    assert_eq!(ids(&newest), expected);
+    for j in &jobs {
+        wait_job(&s.client, &s.base, j, LONG, is_final).await;
+    }
+    let done = s
+        .get_json("/v1/jobs?order=newest&status=succeeded&page_size=1")
+        .await;
+    assert_eq!(ids(&done), vec![jobs[2].clone()]);
+    let seqs = s.get_json("/v1/sequences?order=newest").await;
+    assert_eq!(ids(&seqs), vec![seq]);
+    assert_problem(s.get("/v1/meshes?order=sideways").await, 400).await;
+    s.shutdown().await;
+}

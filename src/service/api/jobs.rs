@@ -610,9 +610,11 @@ pub struct JobsQuery {
     /// `next_page_token` of the previous page.
     #[param(pattern = "^[0-9]{1,18}$")]
     pub page_token: Option<String>,
+    /// `oldest` first (the default) or `newest` first; a token goes on in the order it came from.
+    pub order: Option<super::Order>,
 }
 
-/// List jobs, oldest first.
+/// List jobs, oldest first (or newest first with `order=newest`).
 #[utoipa::path(
     get,
     path = "/v1/jobs",
@@ -630,27 +632,30 @@ pub async fn list_jobs(
     owner: Owner,
     Query(q): Query<JobsQuery>,
 ) -> ApiResult<axum::Json<Page<JobDoc>>> {
-    let (size, after) = super::PageQuery {
+    let b = super::PageQuery {
         page_size: q.page_size,
         page_token: q.page_token.clone(),
+        order: q.order,
     }
     .bounds()?;
     let sql = format!(
-        "SELECT {JOB_COLUMNS} FROM jobs WHERE owner = ? AND seq > ? \
-         AND (?3 IS NULL OR status = ?3) ORDER BY seq LIMIT ?4"
+        // The bare `?` of the order clause is ?3: SQLite numbers it after the largest before it.
+        "SELECT {JOB_COLUMNS} FROM jobs WHERE owner = ?1 \
+         AND (?2 IS NULL OR status = ?2) AND {} LIMIT ?4",
+        b.sql("seq")
     );
     let rows = sqlx::query(&sql)
         .bind(owner.as_str())
-        .bind(after)
         .bind(q.status.map(JobStatus::as_str))
-        .bind(size + 1)
+        .bind(b.after)
+        .bind(b.size + 1)
         .fetch_all(&state.db.read)
         .await?;
     let rows = rows
         .iter()
         .map(|r| Ok((r.try_get::<i64, _>("seq")?, job_of(r)?)))
         .collect::<Result<Vec<_>, sqlx::Error>>()?;
-    Ok(axum::Json(page_of(rows, size)))
+    Ok(axum::Json(page_of(rows, b.size)))
 }
 
 /// One job.

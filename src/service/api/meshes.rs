@@ -8,7 +8,9 @@ use sqlx::Row;
 use sqlx::sqlite::SqliteRow;
 use utoipa::{IntoParams, ToSchema};
 
-use super::{BodyRoute, Page, PageQuery, blocking, content_type, created, page_of, read_body};
+use super::{
+    BodyRoute, Page, PageQuery, binary, blocking, content_type, created, page_of, read_body,
+};
 use crate::service::AppState;
 use crate::service::auth::Owner;
 use crate::service::db::{now_rfc3339, sha256_hex};
@@ -241,22 +243,23 @@ pub async fn list_meshes(
     owner: Owner,
     Query(q): Query<PageQuery>,
 ) -> ApiResult<axum::Json<Page<MeshDoc>>> {
-    let (size, after) = q.bounds()?;
+    let b = q.bounds()?;
     let sql = format!(
         "SELECT {MESH_COLUMNS} FROM meshes m JOIN uploads u ON u.id = m.upload_id \
-         WHERE m.owner = ? AND m.seq > ? ORDER BY m.seq LIMIT ?"
+         WHERE m.owner = ? AND {} LIMIT ?",
+        b.sql("m.seq")
     );
     let rows = sqlx::query(&sql)
         .bind(owner.as_str())
-        .bind(after)
-        .bind(size + 1)
+        .bind(b.after)
+        .bind(b.size + 1)
         .fetch_all(&state.db.read)
         .await?;
     let rows = rows
         .iter()
         .map(|r| Ok((r.try_get::<i64, _>("seq")?, mesh_of(r)?)))
         .collect::<Result<Vec<_>, sqlx::Error>>()?;
-    Ok(axum::Json(page_of(rows, size)))
+    Ok(axum::Json(page_of(rows, b.size)))
 }
 
 /// One mesh.
@@ -280,6 +283,44 @@ pub async fn get_mesh(
         .await?
         .map(axum::Json)
         .ok_or_else(|| ApiError::not_found("mesh", &id))
+}
+
+/// The mesh's bytes, exactly as uploaded.
+#[utoipa::path(
+    get,
+    path = "/v1/meshes/{id}/content",
+    tag = "meshes",
+    params(("id" = String, Path, description = "Mesh id")),
+    responses(
+        (status = 200, description = "The uploaded glTF, byte for byte (its `sha256` is the mesh's)",
+         content(
+            (BinaryBody = "model/gltf-binary"),
+            (BinaryBody = "model/gltf+json"),
+         )),
+        (status = 404, description = "No such mesh", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn mesh_content(
+    State(state): State<AppState>,
+    owner: Owner,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let row = sqlx::query(
+        "SELECT u.content_type, u.bytes FROM meshes m JOIN uploads u ON u.id = m.upload_id \
+         WHERE m.id = ? AND m.owner = ?",
+    )
+    .bind(&id)
+    .bind(owner.as_str())
+    .fetch_optional(&state.db.read)
+    .await?
+    .ok_or_else(|| ApiError::not_found("mesh", &id))?;
+    let stored: String = row.try_get("content_type")?;
+    let content_type = MESH_TYPES
+        .into_iter()
+        .find(|t| *t == stored)
+        .ok_or_else(|| ApiError::internal(&format!("mesh {id} is stored as `{stored}`")))?;
+    Ok(binary(content_type, row.try_get("bytes")?))
 }
 
 /// Delete a mesh (refused while a queued or running job uses it).

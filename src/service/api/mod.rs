@@ -27,12 +27,14 @@ pub fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::with_openapi(super::openapi::base())
         .routes(routes!(meshes::create_mesh, meshes::list_meshes))
         .routes(routes!(meshes::get_mesh, meshes::delete_mesh))
+        .routes(routes!(meshes::mesh_content))
         .routes(routes!(
             sequences::create_sequence,
             sequences::list_sequences
         ))
         .routes(routes!(sequences::get_sequence, sequences::delete_sequence))
         .routes(routes!(sequences::append_frame))
+        .routes(routes!(sequences::get_frame))
         .routes(routes!(jobs::create_job, jobs::list_jobs))
         .routes(routes!(jobs::get_job))
         .routes(routes!(jobs::cancel_job))
@@ -343,14 +345,49 @@ pub struct PageQuery {
     /// `next_page_token` of the previous page.
     #[param(pattern = "^[0-9]{1,18}$")]
     pub page_token: Option<String>,
+    /// `oldest` first (the default) or `newest` first; a token goes on in the order it came from.
+    pub order: Option<Order>,
+}
+
+/// The order of a listing.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Order {
+    /// In the order they were created.
+    #[default]
+    Oldest,
+    /// The most recent first.
+    Newest,
+}
+
+/// Where a page starts and which way it runs.
+#[derive(Debug, Clone, Copy)]
+pub struct Bounds {
+    /// Items per page.
+    pub size: i64,
+    /// The sequence number the page starts after (in its order).
+    pub after: i64,
+    /// The order.
+    pub order: Order,
+}
+
+impl Bounds {
+    /// The SQL that keeps the rows after the token and sorts them: `seq > ? ORDER BY seq`
+    /// for `column` = `seq`, oldest first.
+    pub fn sql(&self, column: &str) -> String {
+        match self.order {
+            Order::Oldest => format!("{column} > ? ORDER BY {column}"),
+            Order::Newest => format!("{column} < ? ORDER BY {column} DESC"),
+        }
+    }
 }
 
 /// The largest page.
 pub const MAX_PAGE_SIZE: u32 = 200;
 
 impl PageQuery {
-    /// `(limit, after)`: the page size and the sequence number to start after.
-    pub fn bounds(&self) -> ApiResult<(i64, i64)> {
+    /// The page size, the sequence number to start after and the order.
+    pub fn bounds(&self) -> ApiResult<Bounds> {
         let size = self.page_size.unwrap_or(50);
         if !(1..=MAX_PAGE_SIZE).contains(&size) {
             return Err(ApiError::invalid(
@@ -358,20 +395,26 @@ impl PageQuery {
                 format!("must be between 1 and {MAX_PAGE_SIZE}, got {size}"),
             ));
         }
+        let order = self.order.unwrap_or_default();
         let after = match &self.page_token {
+            None if order == Order::Newest => i64::MAX,
             None => 0,
             Some(t) => t.parse::<i64>().ok().filter(|v| *v >= 0).ok_or_else(|| {
                 ApiError::invalid("page_token", "not a token this service gave out")
             })?,
         };
-        Ok((i64::from(size), after))
+        Ok(Bounds {
+            size: i64::from(size),
+            after,
+            order,
+        })
     }
 }
 
 /// A page of a listing.
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct Page<T> {
-    /// The items, oldest first.
+    /// The items, in the order asked for (oldest first by default).
     pub items: Vec<T>,
     /// Pass as `page_token` for the next page; `null` on the last page.
     pub next_page_token: Option<String>,

@@ -2,7 +2,7 @@
 
 use axum::body::Body;
 use axum::extract::{FromRequest, Multipart, Path, Query, Request, State};
-use axum::http::StatusCode;
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use sqlx::sqlite::SqliteRow;
@@ -17,7 +17,7 @@ use crate::geometry::Frame;
 use crate::io::InputError;
 use crate::service::AppState;
 use crate::service::auth::Owner;
-use crate::service::db::{encode_points, now_rfc3339, sha256_hex};
+use crate::service::db::{decode_points, encode_points, now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, Problem};
 
 /// One stored request body of a sequence.
@@ -584,24 +584,26 @@ pub async fn list_sequences(
     owner: Owner,
     Query(q): Query<PageQuery>,
 ) -> ApiResult<axum::Json<Page<SequenceDoc>>> {
-    let (size, after) = q.bounds()?;
-    let rows = sqlx::query(
+    let b = q.bounds()?;
+    let sql = format!(
         "SELECT seq, id, name, frame_count, created_at FROM sequences \
-         WHERE owner = ? AND seq > ? ORDER BY seq LIMIT ?",
-    )
-    .bind(owner.as_str())
-    .bind(after)
-    .bind(size + 1)
-    .fetch_all(&state.db.read)
-    .await?;
+         WHERE owner = ? AND {} LIMIT ?",
+        b.sql("seq")
+    );
+    let rows = sqlx::query(&sql)
+        .bind(owner.as_str())
+        .bind(b.after)
+        .bind(b.size + 1)
+        .fetch_all(&state.db.read)
+        .await?;
     let mut items = rows
         .iter()
         .map(sequence_head)
         .collect::<Result<Vec<_>, sqlx::Error>>()?;
-    for (_, doc) in items.iter_mut().take(size as usize) {
+    for (_, doc) in items.iter_mut().take(b.size as usize) {
         fill_sequence(&state, doc).await?;
     }
-    Ok(axum::Json(page_of(items, size)))
+    Ok(axum::Json(page_of(items, b.size)))
 }
 
 /// One sequence.
@@ -625,6 +627,113 @@ pub async fn get_sequence(
         .await?
         .map(axum::Json)
         .ok_or_else(|| ApiError::not_found("sequence", &id))
+}
+
+/// One stored frame's points, as JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StoredFrameDoc {
+    /// The frame's index in the sequence.
+    pub index: usize,
+    /// Its time in seconds.
+    pub time: f64,
+    /// Its points, in upload order (stored as f32).
+    pub points: Vec<[f64; 3]>,
+}
+
+/// One stored frame: its points as the service keeps them (parsed, as f32).
+#[utoipa::path(
+    get,
+    path = "/v1/sequences/{id}/frames/{index}",
+    tag = "sequences",
+    params(
+        ("id" = String, Path, description = "Sequence id"),
+        ("index" = u32, Path, description = "The frame's index", minimum = 0, maximum = 2147483647),
+    ),
+    responses(
+        (status = 200, description = "`Accept: application/octet-stream`: little-endian f32 x, y, z per \
+          point, upload order, the time in `X-Frame-Time`; otherwise JSON",
+         content(
+            (StoredFrameDoc = "application/json"),
+            (BinaryBody = "application/octet-stream"),
+         ),
+         headers(("X-Frame-Time" = f64, description = "The frame's time in seconds"))),
+        (status = 400, description = "The index is not a number", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such sequence, or no such frame in it", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Database busy", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn get_frame(
+    State(state): State<AppState>,
+    owner: Owner,
+    Path((id, index)): Path<(String, u32)>,
+    headers: axum::http::HeaderMap,
+) -> ApiResult<Response> {
+    let row = sqlx::query(
+        "SELECT f.time, f.points FROM frames f JOIN sequences s ON s.id = f.sequence_id \
+         WHERE s.id = ? AND s.owner = ? AND f.idx = ?",
+    )
+    .bind(&id)
+    .bind(owner.as_str())
+    .bind(i64::from(index))
+    .fetch_optional(&state.db.read)
+    .await?;
+    let Some(row) = row else {
+        return Err(match find_sequence(&state, owner.as_str(), &id).await? {
+            None => ApiError::not_found("sequence", &id),
+            Some(s) => ApiError::new(
+                StatusCode::NOT_FOUND,
+                "not-found",
+                format!(
+                    "sequence `{id}` has no frame {index} (it has {})",
+                    s.frame_count
+                ),
+            ),
+        });
+    };
+    let time: f64 = row.try_get("time")?;
+    let points: Vec<u8> = row.try_get("points")?;
+    let mut response = if wants_raw(&headers) {
+        if points.len() % 12 != 0 {
+            return Err(ApiError::internal(&format!(
+                "corrupt points blob for sequence {id} frame {index}"
+            )));
+        }
+        super::binary("application/octet-stream", points)
+    } else {
+        let points = decode_points(&points).ok_or_else(|| {
+            ApiError::internal(&format!(
+                "corrupt points blob for sequence {id} frame {index}"
+            ))
+        })?;
+        axum::Json(StoredFrameDoc {
+            index: index as usize,
+            time,
+            points: points.iter().map(|p| [p.x, p.y, p.z]).collect(),
+        })
+        .into_response()
+    };
+    let h = response.headers_mut();
+    h.insert(header::VARY, HeaderValue::from_static("accept"));
+    if let Ok(v) = HeaderValue::from_str(&time.to_string()) {
+        h.insert("x-frame-time", v);
+    }
+    Ok(response)
+}
+
+/// Whether the client asked for raw f32 (`Accept: application/octet-stream`) rather than JSON.
+fn wants_raw(headers: &axum::http::HeaderMap) -> bool {
+    headers
+        .get_all(header::ACCEPT)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .any(|t| {
+            t.split(';')
+                .next()
+                .unwrap_or_default()
+                .trim()
+                .eq_ignore_ascii_case("application/octet-stream")
+        })
 }
 
 /// Delete a sequence (refused while a queued or running job uses it).
