@@ -13,6 +13,7 @@ COPY Cargo.toml Cargo.lock ./
 COPY src ./src
 COPY benches ./benches
 COPY migrations ./migrations
+COPY web ./web
 RUN cargo build --release --locked --bin rigidity
 
 FROM debian:bookworm-slim

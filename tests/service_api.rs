@@ -686,6 +686,43 @@ async fn stored_frames_and_mesh_bytes_come_back_as_uploaded() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_viewer_pages_and_assets_are_served_with_etags() {
+    let s = TestServer::start(|_| {}).await;
+    for (path, ty) in [
+        ("/", "text/html; charset=utf-8"),
+        ("/jobs/any-id", "text/html; charset=utf-8"),
+        (
+            "/assets/vendor/three/three.module.min.js",
+            "text/javascript; charset=utf-8",
+        ),
+        ("/assets/app.css", "text/css; charset=utf-8"),
+    ] {
+        let r = s.get(path).await;
+        assert_eq!(r.status(), 200, "{path}");
+        assert_eq!(content_type(&r), ty, "{path}");
+        let etag = r.headers()["etag"].to_str().unwrap().to_owned();
+        assert!(r.headers().contains_key("cache-control"), "{path}");
+        if ty.starts_with("text/html") {
+            let csp = r.headers()["content-security-policy"].to_str().unwrap();
+            assert!(csp.contains("default-src 'self'"), "{csp}");
+        }
+        assert!(!r.bytes().await.unwrap().is_empty(), "{path}");
+        // Unchanged: 304 with no body.
+        let r = s
+            .client
+            .get(s.url(path))
+            .header("if-none-match", &etag)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 304, "{path}");
+        assert!(r.bytes().await.unwrap().is_empty(), "{path}");
+    }
+    assert_problem(s.get("/assets/nope.js").await, 404).await;
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn listings_run_newest_first_on_request() {
     let s = TestServer::start(|_| {}).await;
     let data = cylinder_data(Some(2));

@@ -12,6 +12,7 @@
 //! - [`api`] — the routes: meshes, sequences, jobs, health, metrics.
 //! - [`worker`] — the queue: lease-based claims, heartbeats, the solver on a rayon pool.
 //! - [`metrics`] — the Prometheus text at `/metrics`.
+//! - [`web`] — the viewer's pages and assets (`/`, `/jobs/{id}`, `/assets/…`), built into the binary.
 //!
 //! One server process per database file: at start every job left `running` is released
 //! for an immediate new claim, since the process that held it is gone.
@@ -23,6 +24,7 @@ pub mod db;
 pub mod metrics;
 pub mod openapi;
 pub mod problem;
+pub mod web;
 pub mod worker;
 
 use std::collections::HashMap;

@@ -52,6 +52,7 @@ pub fn routes() -> OpenApiRouter<AppState> {
 /// and the problem+json catch-all.
 pub fn router(state: AppState) -> axum::Router {
     let (router, _) = routes().split_for_parts();
+    let router = router.merge(super::web::routes());
     let limit = state.config.max_body_bytes;
     router
         .route_layer(middleware::from_fn(tag_route))
