@@ -482,7 +482,7 @@ async fn every_error_class_is_problem_json() {
         "/v1/sequences/nope",
         "/v1/jobs/nope",
         "/v1/nothing",
-        "/",
+        "/nothing-here",
     ] {
         assert_problem(s.get(path).await, 404).await;
     }
@@ -758,6 +758,7 @@ async fn listings_run_newest_first_on_request() {
         let job = submit(&s.client, &s.base, m, &seq, quick_params()).await;
         jobs.push(job["id"].as_str().unwrap().to_owned());
     }
+    assert_eq!(ids(&s.get_json("/v1/jobs").await), jobs);
     let newest = s.get_json("/v1/jobs?order=newest").await;
     let mut expected = jobs.clone();
     expected.reverse();
@@ -770,7 +771,10 @@ async fn listings_run_newest_first_on_request() {
         .await;
     assert_eq!(ids(&done), vec![jobs[2].clone()]);
     let seqs = s.get_json("/v1/sequences?order=newest").await;
-    assert_eq!(ids(&seqs), vec![seq]);
+    assert_eq!(ids(&seqs), vec![seq.clone()]);
+    assert_eq!(ids(&s.get_json("/v1/sequences").await), vec![seq]);
+    let oldest_done = s.get_json("/v1/jobs?status=succeeded").await;
+    assert_eq!(ids(&oldest_done), jobs);
     assert_problem(s.get("/v1/meshes?order=sideways").await, 400).await;
     s.shutdown().await;
 }

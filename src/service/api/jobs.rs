@@ -639,10 +639,9 @@ pub async fn list_jobs(
     }
     .bounds()?;
     let sql = format!(
-        // The bare `?` of the order clause is ?3: SQLite numbers it after the largest before it.
         "SELECT {JOB_COLUMNS} FROM jobs WHERE owner = ?1 \
          AND (?2 IS NULL OR status = ?2) AND {} LIMIT ?4",
-        b.sql("seq")
+        b.sql("seq", "?3")
     );
     let rows = sqlx::query(&sql)
         .bind(owner.as_str())

@@ -247,7 +247,7 @@ pub async fn list_meshes(
     let sql = format!(
         "SELECT {MESH_COLUMNS} FROM meshes m JOIN uploads u ON u.id = m.upload_id \
          WHERE m.owner = ? AND {} LIMIT ?",
-        b.sql("m.seq")
+        b.sql("m.seq", "?")
     );
     let rows = sqlx::query(&sql)
         .bind(owner.as_str())

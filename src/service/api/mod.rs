@@ -373,12 +373,12 @@ pub struct Bounds {
 }
 
 impl Bounds {
-    /// The SQL that keeps the rows after the token and sorts them: `seq > ? ORDER BY seq`
-    /// for `column` = `seq`, oldest first.
-    pub fn sql(&self, column: &str) -> String {
+    /// The SQL that keeps the rows after the token and sorts them, `after` the parameter
+    /// that [`Bounds::after`] binds: `seq > ? ORDER BY seq` for `seq`, `?`, oldest first.
+    pub fn sql(&self, column: &str, after: &str) -> String {
         match self.order {
-            Order::Oldest => format!("{column} > ? ORDER BY {column}"),
-            Order::Newest => format!("{column} < ? ORDER BY {column} DESC"),
+            Order::Oldest => format!("{column} > {after} ORDER BY {column}"),
+            Order::Newest => format!("{column} < {after} ORDER BY {column} DESC"),
         }
     }
 }

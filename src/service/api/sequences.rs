@@ -588,7 +588,7 @@ pub async fn list_sequences(
     let sql = format!(
         "SELECT seq, id, name, frame_count, created_at FROM sequences \
          WHERE owner = ? AND {} LIMIT ?",
-        b.sql("seq")
+        b.sql("seq", "?")
     );
     let rows = sqlx::query(&sql)
         .bind(owner.as_str())
