@@ -7,14 +7,19 @@
 //! The pages talk to the v1 API like any client, with the key the user typed (kept in the
 //! tab's `sessionStorage`); these routes themselves need no key: they hold no data.
 
+use std::borrow::Cow;
+
 use axum::Router;
-use axum::extract::{Path, Request};
+use axum::body::Bytes;
+use axum::extract::Path;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use rust_embed::Embed;
 
 use super::AppState;
+use super::api::header_items;
+use super::db::hex;
 use super::problem::ApiError;
 
 /// The files under `web/`, embedded at compile time (in every profile).
@@ -44,9 +49,9 @@ async fn job_page(Path(_id): Path<String>, headers: HeaderMap) -> Response {
     page("job.html", &headers)
 }
 
-async fn asset(Path(path): Path<String>, req: Request) -> Response {
+async fn asset(Path(path): Path<String>, headers: HeaderMap) -> Response {
     match Assets::get(&path) {
-        Some(file) => serve(&path, &file, req.headers()),
+        Some(file) => serve(&path, file, &headers),
         None => ApiError::new(
             StatusCode::NOT_FOUND,
             "not-found",
@@ -58,26 +63,26 @@ async fn asset(Path(path): Path<String>, req: Request) -> Response {
 
 fn page(name: &str, headers: &HeaderMap) -> Response {
     match Assets::get(name) {
-        Some(file) => serve(name, &file, headers),
+        Some(file) => serve(name, file, headers),
         None => ApiError::internal(&format!("the viewer's {name} is not embedded")).into_response(),
     }
 }
 
 /// One embedded file with its content type, a strong ETag (its SHA-256) and cache headers;
 /// `304 Not Modified` when the client's `If-None-Match` names it.
-fn serve(path: &str, file: &rust_embed::EmbeddedFile, headers: &HeaderMap) -> Response {
+fn serve(path: &str, file: rust_embed::EmbeddedFile, headers: &HeaderMap) -> Response {
     let hash = file.metadata.sha256_hash();
     let etag = format!("\"{}\"", hex(&hash[..16]));
-    let fresh = headers
-        .get_all(header::IF_NONE_MATCH)
-        .iter()
-        .filter_map(|v| v.to_str().ok())
-        .flat_map(|v| v.split(','))
-        .any(|t| t.trim() == etag || t.trim() == "*");
+    let fresh = header_items(headers, header::IF_NONE_MATCH).any(|t| t == etag || t == "*");
     let mut response = if fresh {
         StatusCode::NOT_MODIFIED.into_response()
     } else {
-        file.data.to_vec().into_response()
+        // Embedded files are 'static: serve them without a copy.
+        let body = match file.data {
+            Cow::Borrowed(bytes) => Bytes::from_static(bytes),
+            Cow::Owned(bytes) => Bytes::from(bytes),
+        };
+        body.into_response()
     };
     let h = response.headers_mut();
     h.insert(
@@ -120,10 +125,6 @@ fn content_type(path: &str) -> &'static str {
         Some("txt") | None => "text/plain; charset=utf-8",
         Some(_) => "application/octet-stream",
     }
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 #[cfg(test)]

@@ -253,13 +253,7 @@ pub fn content_type(headers: &HeaderMap) -> Option<String> {
     headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .map(|v| {
-            v.split(';')
-                .next()
-                .unwrap_or_default()
-                .trim()
-                .to_ascii_lowercase()
-        })
+        .map(media_type)
 }
 
 /// Whether `ct` is JSON (`application/json` or `…+json`).
@@ -267,6 +261,26 @@ pub fn is_json(ct: Option<&str>) -> bool {
     ct.is_some_and(|c| {
         c == "application/json" || (c.starts_with("application/") && c.ends_with("+json"))
     })
+}
+
+/// A media type (`text/html; charset=utf-8`), lower case, without its parameters.
+pub fn media_type(value: &str) -> String {
+    value
+        .split(';')
+        .next()
+        .unwrap_or_default()
+        .trim()
+        .to_ascii_lowercase()
+}
+
+/// The comma-separated items of every `name` header, trimmed (`Accept`, `If-None-Match`).
+pub fn header_items(headers: &HeaderMap, name: header::HeaderName) -> impl Iterator<Item = &str> {
+    headers
+        .get_all(name)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .map(str::trim)
 }
 
 /// Parses a JSON body: a syntax error is a 400, a wrong field a 422 naming it.

@@ -678,33 +678,35 @@ pub async fn get_frame(
     .fetch_optional(&state.db.read)
     .await?;
     let Some(row) = row else {
-        return Err(match find_sequence(&state, owner.as_str(), &id).await? {
+        let frames: Option<i64> =
+            sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ? AND owner = ?")
+                .bind(&id)
+                .bind(owner.as_str())
+                .fetch_optional(&state.db.read)
+                .await?;
+        return Err(match frames {
             None => ApiError::not_found("sequence", &id),
-            Some(s) => ApiError::new(
+            Some(n) => ApiError::new(
                 StatusCode::NOT_FOUND,
                 "not-found",
-                format!(
-                    "sequence `{id}` has no frame {index} (it has {})",
-                    s.frame_count
-                ),
+                format!("sequence `{id}` has no frame {index} (it has {n})"),
             ),
         });
     };
     let time: f64 = row.try_get("time")?;
     let points: Vec<u8> = row.try_get("points")?;
+    let corrupt = || {
+        ApiError::internal(&format!(
+            "corrupt points blob for sequence {id} frame {index}"
+        ))
+    };
     let mut response = if wants_raw(&headers) {
         if points.len() % 12 != 0 {
-            return Err(ApiError::internal(&format!(
-                "corrupt points blob for sequence {id} frame {index}"
-            )));
+            return Err(corrupt());
         }
         super::binary("application/octet-stream", points)
     } else {
-        let points = decode_points(&points).ok_or_else(|| {
-            ApiError::internal(&format!(
-                "corrupt points blob for sequence {id} frame {index}"
-            ))
-        })?;
+        let points = decode_points(&points).ok_or_else(corrupt)?;
         axum::Json(StoredFrameDoc {
             index: index as usize,
             time,
@@ -722,18 +724,8 @@ pub async fn get_frame(
 
 /// Whether the client asked for raw f32 (`Accept: application/octet-stream`) rather than JSON.
 fn wants_raw(headers: &axum::http::HeaderMap) -> bool {
-    headers
-        .get_all(header::ACCEPT)
-        .iter()
-        .filter_map(|v| v.to_str().ok())
-        .flat_map(|v| v.split(','))
-        .any(|t| {
-            t.split(';')
-                .next()
-                .unwrap_or_default()
-                .trim()
-                .eq_ignore_ascii_case("application/octet-stream")
-        })
+    super::header_items(headers, header::ACCEPT)
+        .any(|t| super::media_type(t) == "application/octet-stream")
 }
 
 /// Delete a sequence (refused while a queued or running job uses it).
