@@ -145,6 +145,10 @@ struct EvaluateArgs {
     /// One σ per part instead of a shared one.
     #[arg(long)]
     per_part_sigma: bool,
+    /// The longest edge of the mixture's mesh, fraction of the diagonal (0: the vertices
+    /// alone, the paper's model).
+    #[arg(long)]
+    surface_spacing: Option<f64>,
     /// Also write the scores as JSON to this file.
     #[arg(long)]
     json: Option<std::path::PathBuf>,
@@ -203,6 +207,7 @@ fn run_evaluate(a: &EvaluateArgs) -> anyhow::Result<()> {
         registered_start: a.registered_start,
         initial_parts: a.initial_parts,
         restarts: a.restarts,
+        surface_spacing: a.surface_spacing.unwrap_or(d.surface_spacing),
         ..d
     };
     let start = Instant::now();

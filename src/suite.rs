@@ -143,6 +143,10 @@ pub struct Matrix {
     pub cases: Vec<Case>,
     /// Every solve, in the order they are listed (not run).
     pub solves: Vec<Solve>,
+    /// Solver parameters set over every solve's (none in the suite itself: a way to
+    /// measure a change of parameter without a change of code).
+    #[serde(default)]
+    pub params: serde_json::Map<String, serde_json::Value>,
 }
 
 /// Creatures of the full suite, seeds `0..FULL_CREATURES`.
@@ -215,7 +219,11 @@ pub fn matrix(quick: bool) -> Matrix {
             clusters: ClusterChoice::True,
             seed: 1,
         });
-        return Matrix { cases, solves };
+        return Matrix {
+            cases,
+            solves,
+            params: Default::default(),
+        };
     }
 
     let f = FULL_FRAMES;
@@ -258,7 +266,11 @@ pub fn matrix(quick: bool) -> Matrix {
             }
         }
     }
-    Matrix { cases, solves }
+    Matrix {
+        cases,
+        solves,
+        params: Default::default(),
+    }
 }
 
 /// Vertices of the fine creatures.
@@ -320,13 +332,26 @@ pub fn sequence(
 
 /// The solver's parameters for a solve: a user's job with `clusters` and `seed` and
 /// nothing else.
-pub fn params(clusters: ClusterChoice, true_parts: usize, seed: u64) -> SolverParams {
+///
+/// # Errors
+///
+/// `overrides` that are no valid parameters.
+pub fn params(
+    clusters: ClusterChoice,
+    true_parts: usize,
+    seed: u64,
+    overrides: &serde_json::Map<String, serde_json::Value>,
+) -> Result<SolverParams, String> {
     let mut json = match clusters {
         ClusterChoice::Auto => serde_json::json!({"clusters": "auto", "seed": seed}),
         ClusterChoice::True => serde_json::json!({"clusters": true_parts, "seed": seed}),
     };
-    expand_auto_clusters(&mut json, AUTO_CLUSTERS).expect("auto without learn_parts: false");
-    serde_json::from_value(json).expect("the suite's parameters are valid")
+    let object = json.as_object_mut().expect("an object");
+    for (k, v) in overrides {
+        object.insert(k.clone(), v.clone());
+    }
+    expand_auto_clusters(&mut json, AUTO_CLUSTERS).map_err(|e| e.to_string())?;
+    serde_json::from_value(json).map_err(|e| e.to_string())
 }
 
 /// The scores of one solve (errors as fractions of the reference diagonal).
@@ -409,7 +434,10 @@ pub fn run_solve(
         Err(e) => return failed(e, 0),
     };
     let true_parts = seq.truth.part_count;
-    let p = params(solve.clusters, true_parts, solve.seed);
+    let p = match params(solve.clusters, true_parts, solve.seed, &matrix.params) {
+        Ok(p) => p,
+        Err(e) => return failed(format!("the parameters: {e}"), true_parts),
+    };
     let start = Instant::now();
     let out = match solve_sequence(&seq, &p) {
         Ok(out) => out,
@@ -920,6 +948,7 @@ mod tests {
                 },
             ],
             solves: vec![],
+            params: Default::default(),
         };
         let scores = vec![
             score(0, 0.01, 0),

@@ -29,6 +29,20 @@ pub struct BenchArgs {
     /// (e.g. `fox-*,dancer`).
     #[arg(long)]
     pub only: Option<String>,
+    /// Only these captures, comma-separated (`surface`, `cameras`, `vertices`).
+    #[arg(long)]
+    pub captures: Option<String>,
+    /// Only this cluster choice: `auto` or `true`.
+    #[arg(long)]
+    pub clusters: Option<String>,
+    /// Only these seeds, comma-separated.
+    #[arg(long)]
+    pub seeds: Option<String>,
+    /// Solver parameters over every solve's, as a JSON object (e.g.
+    /// `'{"surface_spacing": 0}'`): a change of parameter measured without a change of
+    /// code.
+    #[arg(long)]
+    pub params: Option<String>,
     /// Where the real models are (Fox.glb, RobotExpressive.glb, CesiumMan.glb,
     /// RiggedFigure.glb).
     #[arg(long, default_value_os_t = default_models())]
@@ -71,6 +85,38 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
         if matrix.solves.is_empty() {
             bail!("no case is named by `{only}`");
         }
+    }
+    if let Some(captures) = &a.captures {
+        let wanted = captures
+            .split(',')
+            .map(str::parse)
+            .collect::<Result<Vec<rigidity::synth::Capture>, _>>()
+            .map_err(anyhow::Error::msg)
+            .context("--captures")?;
+        matrix.solves.retain(|s| wanted.contains(&s.capture));
+    }
+    if let Some(clusters) = &a.clusters {
+        if clusters != "auto" && clusters != "true" {
+            bail!("--clusters: expected `auto` or `true`, got `{clusters}`");
+        }
+        matrix.solves.retain(|s| s.clusters.name() == clusters);
+    }
+    if let Some(seeds) = &a.seeds {
+        let wanted = seeds
+            .split(',')
+            .map(str::parse)
+            .collect::<Result<Vec<u64>, _>>()
+            .context("--seeds")?;
+        matrix.solves.retain(|s| wanted.contains(&s.seed));
+    }
+    if matrix.solves.is_empty() {
+        bail!("no solve is left by the filters");
+    }
+    if let Some(params) = &a.params {
+        matrix.params = match serde_json::from_str(params).context("--params")? {
+            serde_json::Value::Object(map) => map,
+            _ => bail!("--params: expected a JSON object"),
+        };
     }
     let models = load_models(&a.models, &matrix)?;
     let jobs = a.jobs.unwrap_or_else(|| {
@@ -211,8 +257,18 @@ fn markdown(report: &Report, a: &BenchArgs, jobs: usize, wall: f64) -> String {
     if a.quick {
         command += " --quick";
     }
-    if let Some(only) = &a.only {
-        command += &format!(" --only {only}");
+    for (flag, value) in [
+        ("only", &a.only),
+        ("captures", &a.captures),
+        ("clusters", &a.clusters),
+        ("seeds", &a.seeds),
+    ] {
+        if let Some(value) = value {
+            command += &format!(" --{flag} {value}");
+        }
+    }
+    if let Some(params) = &a.params {
+        command += &format!(" --params '{params}'");
     }
     command += &format!(" --jobs {jobs}");
     let mut s = format!(

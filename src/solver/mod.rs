@@ -107,6 +107,7 @@ pub mod procrustes;
 mod sequence;
 pub mod spatial;
 mod state;
+mod surface;
 
 use thiserror::Error;
 
@@ -228,9 +229,28 @@ pub fn solve(
 ) -> Result<SolverOutput, SolverError> {
     validate_input(mesh, frames)?;
     params.validate(mesh.vertices.len())?;
-    let problem = state::Problem::new(&mesh.vertices, &mesh.triangles, frames, params);
+    let spacing = params.surface_spacing * mesh.bbox().diagonal();
+    let refined = surface::refine(&mesh.vertices, &mesh.triangles, spacing);
+    let (x, triangles) = match &refined {
+        Some(r) => (&r.vertices[..], &r.triangles[..]),
+        None => (&mesh.vertices[..], &mesh.triangles[..]),
+    };
+    let problem = state::Problem::new(x, triangles, frames, params);
+    let mut output = solve_problem(&problem, params, observer)?;
+    if let Some(r) = &refined {
+        restrict(&mut output, r, mesh.vertices.len());
+    }
+    Ok(output)
+}
+
+/// The solve of `problem`, restarted `params.restarts` times.
+fn solve_problem(
+    problem: &state::Problem,
+    params: &SolverParams,
+    observer: &mut dyn Observer,
+) -> Result<SolverOutput, SolverError> {
     if params.restarts <= 1 {
-        return sequence::run(&problem, params.seed, observer);
+        return sequence::run(problem, params.seed, observer);
     }
     let mut best: Option<(Real, SolverOutput)> = None;
     let mut scores = Vec::with_capacity(params.restarts);
@@ -241,7 +261,7 @@ pub fn solve(
             restarts: params.restarts,
         };
         let seed = restart_seed(params.seed, restart);
-        let output = sequence::run(&problem, seed, &mut shifted)?;
+        let output = sequence::run(problem, seed, &mut shifted)?;
         let mean_rms = output.mean_rms() / problem.diag;
         let roughness = output.roughness() / problem.diag;
         let score = mean_rms + roughness;
@@ -258,6 +278,25 @@ pub fn solve(
     let mut best = best.expect("at least one restart").1;
     best.restarts = scores;
     Ok(best)
+}
+
+/// An output over the refined mesh `r` as the output over its first `n` points, the
+/// original vertices: β and the deformed mesh cut to them, matches to a new point
+/// reported at its parent vertex.
+fn restrict(output: &mut SolverOutput, r: &surface::Refined, n: usize) {
+    output.vertex_count = n;
+    output.beta.truncate(n * output.clusters);
+    for f in &mut output.frames {
+        f.deformed.truncate(n);
+        for v in f.vertex_of_observation.iter_mut().flatten() {
+            *v = r.parent[*v as usize];
+        }
+    }
+    for e in &mut output.events {
+        if let PartEventKind::Reseeded { vertex } = &mut e.kind {
+            *vertex = r.parent[*vertex] as usize;
+        }
+    }
 }
 
 /// The seed of restart `r` (restart 0 runs from `seed` itself).

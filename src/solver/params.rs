@@ -65,6 +65,13 @@ pub struct SolverParams {
     /// 0.59 %). With 4 restarts, seeds 1-3 give 1.01 / 1.32 / 0.89 % (one solve: 1.61 /
     /// 8.00 / 0.89 %), each at 4 times the time.
     pub restarts: usize,
+    /// The observation model: the longest edge of the mesh the mixture is made of, as a
+    /// fraction of the bounding-box diagonal. A longer triangle of the reference is cut
+    /// into a grid of smaller ones whose corners join the mixture, each a fixed mix of
+    /// its triangle's vertices that moves with them (`surface.rs`), so that a point a
+    /// sensor samples anywhere on the surface finds the mixture within about the noise.
+    /// 0 keeps the paper's model: every observation a noisy copy of a vertex.
+    pub surface_spacing: Real,
     /// One motion noise σ shared by all parts (paper §6: "best and more stable").
     /// `false` gives every part its own σ_k. Default `true`.
     pub shared_variance: bool,
@@ -325,6 +332,7 @@ impl Default for SolverParams {
             coverage_refit: false,
             registered_start: false,
             restarts: 1,
+            surface_spacing: 0.025,
         }
     }
 }
@@ -410,6 +418,12 @@ impl SolverParams {
                     "must be at most `clusters` ({}), got {}",
                     self.clusters, self.initial_parts
                 ),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.surface_spacing) {
+            return bad(
+                "surface_spacing",
+                format!("must be between 0 and 1, got {}", self.surface_spacing),
             );
         }
         if !(1..=MAX_RESTARTS).contains(&self.restarts) {

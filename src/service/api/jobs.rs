@@ -194,6 +194,15 @@ pub struct ParamsDoc {
     /// lists them (default 1). The job's progress counts the frames of every solve.
     #[schema(minimum = 1, maximum = 8)]
     restarts: Option<usize>,
+    /// The observation model: the longest edge of the mesh the mixture is made of, as a
+    /// fraction of the reference's bounding-box diagonal. Longer triangles are cut in two
+    /// at their longest edge's middle until none is longer, and the new points, each a
+    /// fixed mix of its triangle's vertices, join the mixture: a point sampled anywhere on
+    /// the surface then finds it within about the noise. The results are the original
+    /// vertices'. 0 keeps the paper's model (every point a noisy copy of a vertex), for
+    /// points taken at the vertices themselves (default 0.025).
+    #[schema(minimum = 0, maximum = 1)]
+    surface_spacing: Option<f64>,
 }
 
 /// `clusters`: a count, or `"auto"`.
