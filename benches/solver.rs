@@ -49,6 +49,8 @@ fn cases() -> Vec<Case> {
                 clusters: 3,
                 window: 3,
                 seed: 1,
+                // Observed at its vertices: the paper's observation model.
+                surface_spacing: 0.0,
                 ..SolverParams::default()
             },
         },
@@ -59,6 +61,7 @@ fn cases() -> Vec<Case> {
                 clusters: 15,
                 window: 2,
                 seed: 1,
+                surface_spacing: 0.0,
                 ..SolverParams::default()
             },
         },

@@ -331,7 +331,10 @@ pub fn sequence(
 }
 
 /// The solver's parameters for a solve: a user's job with `clusters` and `seed` and
-/// nothing else.
+/// nothing else, then `overrides`. Under the `vertices` capture, whose points are the
+/// vertices themselves, the job also asks for the paper's observation model
+/// (`"surface_spacing": 0`), as a client who knows that would: the mixture of surface
+/// points is for surface samples.
 ///
 /// # Errors
 ///
@@ -340,6 +343,7 @@ pub fn params(
     clusters: ClusterChoice,
     true_parts: usize,
     seed: u64,
+    capture: Capture,
     overrides: &serde_json::Map<String, serde_json::Value>,
 ) -> Result<SolverParams, String> {
     let mut json = match clusters {
@@ -347,6 +351,9 @@ pub fn params(
         ClusterChoice::True => serde_json::json!({"clusters": true_parts, "seed": seed}),
     };
     let object = json.as_object_mut().expect("an object");
+    if capture == Capture::Vertices {
+        object.insert("surface_spacing".into(), 0.into());
+    }
     for (k, v) in overrides {
         object.insert(k.clone(), v.clone());
     }
@@ -434,7 +441,13 @@ pub fn run_solve(
         Err(e) => return failed(e, 0),
     };
     let true_parts = seq.truth.part_count;
-    let p = match params(solve.clusters, true_parts, solve.seed, &matrix.params) {
+    let p = match params(
+        solve.clusters,
+        true_parts,
+        solve.seed,
+        solve.capture,
+        &matrix.params,
+    ) {
         Ok(p) => p,
         Err(e) => return failed(format!("the parameters: {e}"), true_parts),
     };

@@ -62,6 +62,8 @@ fn synth_run_eval_reproduces_the_cylinder() {
         "3",
         "--window",
         "3",
+        "--surface-spacing",
+        "0",
         "--out",
         &s(&result),
     ]);
@@ -99,7 +101,11 @@ fn run_learns_the_parts_with_clusters_auto_in_a_params_file() {
     let result = dir.join("result");
     std::fs::create_dir_all(&dir).unwrap();
     let params = dir.join("params.json");
-    std::fs::write(&params, r#"{"clusters": "auto", "window": 2, "seed": 1}"#).unwrap();
+    std::fs::write(
+        &params,
+        r#"{"clusters": "auto", "window": 2, "seed": 1, "surface_spacing": 0}"#,
+    )
+    .unwrap();
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cylinder");
     let s = |p: &Path| p.to_str().unwrap().to_owned();
     // `initial`: the parts in use at the start, 6 with `auto` or the bound if lower.

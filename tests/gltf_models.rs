@@ -148,10 +148,12 @@ fn cesium_man_walk_is_tracked_against_its_posed_truth() {
     let sequence = from_gltf(&model, 0, 30.0, &opts);
     assert_eq!(sequence.frames.len(), 59);
     assert_eq!(sequence.truth.part_count, 19);
+    // Points at the vertices: the paper's observation model.
     let params = SolverParams {
         clusters: 19,
         window: 2,
         seed: 1,
+        surface_spacing: 0.0,
         ..Default::default()
     };
     let output = solve(&sequence.mesh, &sequence.frames, &params, &mut Silent).unwrap();
@@ -181,11 +183,12 @@ fn fox_run() -> rigidity::synth::SynthSequence {
     from_gltf(&model, clip, 30.0, &opts)
 }
 
-/// `"clusters": "auto"` at W=2, `seed` and `restarts`, as the HTTP API expands it.
+/// `"clusters": "auto"` at W=2, `seed` and `restarts`, as the HTTP API expands it, with
+/// the paper's observation model (the Fox *Run* here is observed at its vertices).
 fn auto(seed: u64, restarts: usize) -> rigidity::solver::SolverParams {
     use rigidity::solver::{AUTO_CLUSTERS, expand_auto_clusters};
     let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": seed,
-                                      "restarts": restarts});
+                                      "restarts": restarts, "surface_spacing": 0});
     assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
     serde_json::from_value(auto).unwrap()
 }
@@ -267,4 +270,57 @@ fn fox_run_with_restarts_keeps_a_solve_within_bounds() {
     assert_eq!(output.seed, least.seed);
     assert!(mean <= 0.02, "soft error mean {:.2} %", mean * 100.0);
     assert!(max <= 0.04, "soft error max {:.2} %", max * 100.0);
+}
+
+/// RiggedFigure (370 vertices: surface samples lie a median 3.6 % of the diagonal from the
+/// nearest vertex) under the suite's `surface` capture (1000 points a frame, 0.3 % noise,
+/// 10 % outliers), solved as a user would send it (`"clusters": "auto"`, seed 1): with the
+/// mixture over the refined surface it is tracked from frame 0 on; with the paper's model
+/// (`surface_spacing: 0`) it is already off in frame 0, where the truth is the identity.
+#[test]
+fn rigged_figure_surface_samples_are_tracked_from_frame_0() {
+    use rigidity::suite::{ClusterChoice, Solve, matrix, run_solve};
+    use rigidity::synth::Capture;
+
+    let file = "RiggedFigure.glb";
+    let model = SkinnedModel::from_bytes(&model_bytes(file), &Limits::default()).unwrap();
+    let models = std::collections::HashMap::from([(file.to_owned(), model)]);
+    let mut m = matrix(false);
+    let case = m
+        .cases
+        .iter()
+        .position(|c| c.name == "riggedfigure")
+        .unwrap();
+    let solve = Solve {
+        case,
+        capture: Capture::Surface,
+        clusters: ClusterChoice::Auto,
+        seed: 1,
+    };
+    let surface = run_solve(&m, &solve, &models);
+    m.params.insert("surface_spacing".into(), 0.into());
+    let vertices = run_solve(&m, &solve, &models);
+    eprintln!(
+        "RiggedFigure, surface capture: frame 0 {:.2} %, worst {:.2} % (paper's model: {:.2} %, {:.2} %)",
+        100.0 * surface.frame0,
+        100.0 * surface.soft_worst,
+        100.0 * vertices.frame0,
+        100.0 * vertices.soft_worst
+    );
+    assert!(surface.error.is_none() && vertices.error.is_none());
+    assert!(
+        surface.frame0 < 0.01,
+        "frame 0 {:.2} %",
+        100.0 * surface.frame0
+    );
+    assert!(
+        surface.soft_worst < 0.05,
+        "worst {:.2} %",
+        100.0 * surface.soft_worst
+    );
+    assert!(
+        vertices.frame0 > 3.0 * surface.frame0,
+        "the paper's model: frame 0 {:.2} %",
+        100.0 * vertices.frame0
+    );
 }

@@ -3,11 +3,27 @@
 //! reference bounding-box diagonal.
 
 use rigidity::evaluation::{Evaluation, evaluate};
+use rigidity::geometry::{Frame, Mesh};
 use rigidity::solver::{
-    AUTO_CLUSTERS, PartEvent, PartEventKind, PartStatus, Silent, SolverOutput, SolverParams,
-    expand_auto_clusters, solve,
+    AUTO_CLUSTERS, Observer, PartEvent, PartEventKind, PartStatus, Silent, SolverError,
+    SolverOutput, SolverParams, expand_auto_clusters,
 };
 use rigidity::synth::{SynthOptions, SynthSequence, arm, cylinder, dancer};
+
+/// These sequences are observed at their vertices (the paper's experiments), so they are
+/// solved with the paper's observation model, `surface_spacing: 0`.
+fn solve(
+    mesh: &Mesh,
+    frames: &[Frame],
+    params: &SolverParams,
+    observer: &mut dyn Observer,
+) -> Result<SolverOutput, SolverError> {
+    let at_vertices = SolverParams {
+        surface_spacing: 0.0,
+        ..params.clone()
+    };
+    rigidity::solver::solve(mesh, frames, &at_vertices, observer)
+}
 
 fn run(sequence: &SynthSequence, params: &SolverParams) -> Evaluation {
     let out = solve(&sequence.mesh, &sequence.frames, params, &mut Silent).expect("solves");

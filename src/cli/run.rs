@@ -66,6 +66,10 @@ pub struct RunArgs {
     /// One σ per part instead of a shared one.
     #[arg(long)]
     pub per_part_sigma: bool,
+    /// The longest edge of the mesh the mixture is made of, fraction of the diagonal
+    /// (default 0.025; 0: the paper's model, for points taken at the vertices).
+    #[arg(long)]
+    pub surface_spacing: Option<f64>,
 }
 
 impl RunArgs {
@@ -93,7 +97,8 @@ impl RunArgs {
             max_iterations,
             tolerance,
             seed,
-            outlier_rate
+            outlier_rate,
+            surface_spacing
         );
         if self.per_part_sigma {
             p.shared_variance = false;

@@ -47,6 +47,10 @@
 //!
 //! ## Where this departs from the paper (see `docs/algorithm.md`)
 //!
+//! - The mixture's points are the surface's, not only the vertices (`surface.rs`,
+//!   [`SolverParams::surface_spacing`]): the reference triangles are bisected until no
+//!   edge is longer than the spacing, the solve runs on the refined mesh, and the output is
+//!   cut back to the original vertices. 0 keeps the paper's model.
 //! - σ is raised to at least σ0 (`sigma_reset` × diagonal) whenever a frame enters.
 //! - A part whose share of a frame's observation mass falls below `starving_ratio` ×
 //!   its share of β takes the rigid motion observed on its own β region (weights

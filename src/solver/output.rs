@@ -78,7 +78,8 @@ pub enum PartEventKind {
     Split {
         /// The part split.
         from: usize,
-        /// Observed vertices that went to the new part.
+        /// Observed vertices that went to the new part (points of the refined mesh, with
+        /// `surface_spacing` > 0).
         vertices: usize,
     },
 }
