@@ -129,7 +129,8 @@ async fn clusters_auto_learns_the_number_of_parts() {
     let (c, b) = (&s.client, s.base.as_str());
     let mesh_id = upload_mesh(c, b, &data).await;
     let seq_id = upload_sequence(c, b, &data.frames).await;
-    let params = json!({"clusters": "auto", "window": 2, "seed": 1});
+    // The points are the cylinder's vertices: the paper's observation model.
+    let params = json!({"clusters": "auto", "window": 2, "seed": 1, "surface_spacing": 0});
     let job = submit(c, b, &mesh_id, &seq_id, params).await;
     // The job says what "auto" became.
     assert_eq!(job["params"]["clusters"], 24, "{job}");
