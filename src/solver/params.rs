@@ -70,7 +70,10 @@ pub struct SolverParams {
     /// into a grid of smaller ones whose corners join the mixture, each a fixed mix of
     /// its triangle's vertices that moves with them (`surface.rs`), so that a point a
     /// sensor samples anywhere on the surface finds the mixture within about the noise.
-    /// 0 keeps the paper's model: every observation a noisy copy of a vertex.
+    /// 0 keeps the paper's model: every observation a noisy copy of a vertex, which is
+    /// what points taken at the vertices want. Default 0.025: on the accuracy suite's
+    /// surface capture the real models fail in 25 % of the solves instead of 67 %
+    /// (`docs/algorithm.md` §2.2a).
     pub surface_spacing: Real,
     /// One motion noise σ shared by all parts (paper §6: "best and more stable").
     /// `false` gives every part its own σ_k. Default `true`.
