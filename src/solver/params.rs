@@ -67,9 +67,10 @@ pub struct SolverParams {
     pub restarts: usize,
     /// The observation model: the longest edge of the mesh the mixture is made of, as a
     /// fraction of the bounding-box diagonal. A longer triangle of the reference is cut
-    /// into a grid of smaller ones whose corners join the mixture, each a fixed mix of
-    /// its triangle's vertices that moves with them (`surface.rs`), so that a point a
-    /// sensor samples anywhere on the surface finds the mixture within about the noise.
+    /// in two at its longest edge's middle until no edge is longer, and the new points
+    /// join the mixture, each a fixed mix of its triangle's vertices that moves with them
+    /// (`surface.rs`), so that a point a sensor samples anywhere on the surface finds the
+    /// mixture within about the noise.
     /// 0 keeps the paper's model: every observation a noisy copy of a vertex, which is
     /// what points taken at the vertices want. Default 0.025: on the accuracy suite's
     /// surface capture the real models fail in 25 % of the solves instead of 67 %

@@ -128,7 +128,7 @@ impl Refiner {
             .expect("three corners");
         let m = self.vertices.len() as u32;
         self.vertices.push(p);
-        self.parent.push(self.parent[nearest as usize]);
+        self.parent.push(nearest);
         self.name.push(u32::MAX - m);
         self.middles.insert(key, m);
         m
