@@ -18,7 +18,7 @@
 
 use std::time::Instant;
 
-use rigidity::solver::{Silent, SolverParams, solve};
+use rigidity::solver::{Clusters, Silent, SolverParams, solve};
 use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
 
 const REPEATS: usize = 5;
@@ -46,7 +46,7 @@ fn cases() -> Vec<Case> {
             name: "cylinder",
             sequence: cyl,
             params: SolverParams {
-                clusters: 3,
+                clusters: Clusters::Count(3),
                 window: 3,
                 seed: 1,
                 // Observed at its vertices: the paper's observation model.
@@ -58,7 +58,7 @@ fn cases() -> Vec<Case> {
             name: "dancer",
             sequence: dan,
             params: SolverParams {
-                clusters: 15,
+                clusters: Clusters::Count(15),
                 window: 2,
                 seed: 1,
                 surface_spacing: 0.0,

@@ -25,7 +25,7 @@ use std::time::Instant;
 use crate::evaluation::{FAILURE_THRESHOLD, evaluate};
 use crate::geometry::Real;
 use crate::io::pose::SkinnedModel;
-use crate::solver::{AUTO_CLUSTERS, Silent, SolverParams, expand_auto_clusters, solve};
+use crate::solver::{Silent, SolverParams, solve};
 use crate::synth::{
     Capture, CreatureOptions, SynthOptions, SynthSequence, arm, creature, cylinder, dancer,
     from_gltf,
@@ -357,7 +357,6 @@ pub fn params(
     for (k, v) in overrides {
         object.insert(k.clone(), v.clone());
     }
-    expand_auto_clusters(&mut json, AUTO_CLUSTERS).map_err(|e| e.to_string())?;
     serde_json::from_value(json).map_err(|e| e.to_string())
 }
 

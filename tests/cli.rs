@@ -58,12 +58,12 @@ fn synth_run_eval_reproduces_the_cylinder() {
         &s(&data.join("mesh.glb")),
         "--sequence",
         &s(&data.join("sequence.json")),
-        "--clusters",
-        "3",
-        "--window",
-        "3",
-        "--surface-spacing",
-        "0",
+        "--set",
+        "clusters=3",
+        "--set",
+        "window=3",
+        "--set",
+        "surface_spacing=0",
         "--out",
         &s(&result),
     ]);
@@ -77,10 +77,11 @@ fn synth_run_eval_reproduces_the_cylinder() {
         "--truth",
         &s(&data.join("truth.json")),
     ]);
-    // The solver issue's figures: ARI 1, hard 0.000 %, soft 0.058 % of the diagonal.
+    // ARI 1, hard 0.000 %, soft 0.002 % of the diagonal (0.058 % before the history passes
+    // ran at a fixed count: they settle the boundary vertices sharply).
     let last = report.lines().last().unwrap();
     assert!(
-        last.starts_with("ARI 1.0000  max soft 0.058%  max hard 0.000%"),
+        last.starts_with("ARI 1.0000  max soft 0.002%  max hard 0.000%"),
         "{last}"
     );
     // The committed example is exactly this synth output.
@@ -144,8 +145,23 @@ fn run_learns_the_parts_with_clusters_auto_in_a_params_file() {
         (doc["clusters"].as_u64().unwrap(), active)
     };
     assert_eq!(run(&[], 6), (24, 3));
-    // `--clusters` under the start of `auto` bounds it too.
-    assert_eq!(run(&["--clusters", "4"], 4), (4, 3));
+    // `--set` over the file: the same solve (the file's seed was 1 already).
+    assert_eq!(run(&["--set", "seed=1"], 6), (24, 3));
+    // A name the solver does not have is refused, by name.
+    let refused = rigidity(&[
+        "run",
+        "--mesh",
+        &s(&example.join("mesh.glb")),
+        "--sequence",
+        &s(&example.join("sequence.json")),
+        "--set",
+        "learn_parts=true",
+        "--out",
+        &s(&result),
+    ]);
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(stderr.contains("learn_parts"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -221,4 +237,16 @@ fn bad_input_fails_with_a_message_naming_the_file_and_place() {
     assert!(!o.status.success());
     assert!(text(&o).contains("not a valid glTF"), "{}", text(&o));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn params_prints_every_solver_parameter_with_its_default() {
+    let o = rigidity(&["params"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let doc: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(doc["clusters"], "auto");
+    assert_eq!(doc["surface_spacing"], 0.025);
+    // What it prints is what `--params` reads back.
+    let back: rigidity::solver::SolverParams = serde_json::from_value(doc).unwrap();
+    assert_eq!(back, rigidity::solver::SolverParams::default());
 }

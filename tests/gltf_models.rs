@@ -135,7 +135,7 @@ fn posing_reproduces_the_data_readme_figures() {
 #[test]
 fn cesium_man_walk_is_tracked_against_its_posed_truth() {
     use rigidity::evaluation::evaluate;
-    use rigidity::solver::{Silent, SolverParams, solve};
+    use rigidity::solver::{Clusters, Silent, SolverParams, solve};
     use rigidity::synth::{SynthOptions, from_gltf};
 
     let model =
@@ -150,7 +150,7 @@ fn cesium_man_walk_is_tracked_against_its_posed_truth() {
     assert_eq!(sequence.truth.part_count, 19);
     // Points at the vertices: the paper's observation model.
     let params = SolverParams {
-        clusters: 19,
+        clusters: Clusters::Count(19),
         window: 2,
         seed: 1,
         surface_spacing: 0.0,
@@ -186,10 +186,8 @@ fn fox_run() -> rigidity::synth::SynthSequence {
 /// `"clusters": "auto"` at W=2, `seed` and `restarts`, as the HTTP API expands it, with
 /// the paper's observation model (the Fox *Run* here is observed at its vertices).
 fn auto(seed: u64, restarts: usize) -> rigidity::solver::SolverParams {
-    use rigidity::solver::{AUTO_CLUSTERS, expand_auto_clusters};
-    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": seed,
-                                      "restarts": restarts, "surface_spacing": 0});
-    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
+    let auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": seed,
+                                  "restarts": restarts, "surface_spacing": 0});
     serde_json::from_value(auto).unwrap()
 }
 
@@ -212,38 +210,21 @@ fn soft_errors(
 }
 
 /// Fox *Run* (35 frames at 30 fps, 22 joints, every vertex observed, data seed 1) with
-/// `"clusters": "auto"` (solver seed 3) is tracked within the bounds, and
-/// `coverage_refit`, which `auto` turns on, is what brings it there. Measured: soft error
-/// mean 0.99 %, max 2.57 %; without the coverage refit mean 2.09 %, max 3.04 % (1.27 / 2.65
-/// % before the boundary vertices were settled at the end; 1.69 / 3.49 and 2.11 / 2.96 %
-/// before the frames' motions were polished at the end). (The same
-/// clip through `synth gltf` files and `run`, whose mesh passes through the glb's 32-bit
-/// floats, gives 1.20 % / 1.87 %: on real models the result moves with differences that
-/// small.)
+/// `"clusters": "auto"` (solver seed 3) is tracked within the bounds. Measured:
+/// soft error mean 0.99 %, max 2.57 % (without the coverage in the history passes, which
+/// `auto` has since it was added, 2.09 / 3.04 %).
 #[test]
-fn fox_run_is_tracked_with_auto_and_the_coverage_refit_brings_it_within_bounds() {
-    use rigidity::solver::SolverParams;
-
+fn fox_run_is_tracked_with_auto() {
     let sequence = fox_run();
     assert_eq!(sequence.frames.len(), 35);
-    let with = auto(3, 1);
-    assert!(with.coverage_refit);
-    let without = SolverParams {
-        coverage_refit: false,
-        ..with.clone()
-    };
-    let (mean, max, _) = soft_errors(&sequence, &with);
-    let (mean_without, max_without, _) = soft_errors(&sequence, &without);
+    let (mean, max, _) = soft_errors(&sequence, &auto(3, 1));
     eprintln!(
-        "Fox Run, auto: soft mean {:.2} %, max {:.2} %; without the coverage refit {:.2} %, {:.2} %",
+        "Fox Run, auto: soft mean {:.2} %, max {:.2} %",
         mean * 100.0,
         max * 100.0,
-        mean_without * 100.0,
-        max_without * 100.0
     );
     assert!(mean <= 0.02, "soft error mean {:.2} %", mean * 100.0);
     assert!(max <= 0.04, "soft error max {:.2} %", max * 100.0);
-    assert!(mean < mean_without, "the coverage refit does not help");
 }
 
 /// Fox *Run* as above, solver seed 2, with `restarts` 4: the solve kept is the one whose

@@ -75,7 +75,7 @@ fn assert_valid(test: &str, files: &[(&str, Vec<u8>)]) {
 
 fn solved(seq: &SynthSequence, clusters: usize) -> SolverOutput {
     let params = SolverParams {
-        clusters,
+        clusters: rigidity::solver::Clusters::Count(clusters),
         window: 3,
         ..Default::default()
     };

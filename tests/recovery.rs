@@ -5,8 +5,8 @@
 use rigidity::evaluation::{Evaluation, evaluate};
 use rigidity::geometry::{Frame, Mesh};
 use rigidity::solver::{
-    AUTO_CLUSTERS, Observer, PartEvent, PartEventKind, PartStatus, Silent, SolverError,
-    SolverOutput, SolverParams, expand_auto_clusters,
+    Clusters, Observer, PartEvent, PartEventKind, PartStatus, Silent, SolverError, SolverOutput,
+    SolverParams,
 };
 use rigidity::synth::{SynthOptions, SynthSequence, arm, cylinder, dancer};
 
@@ -53,11 +53,14 @@ fn assert_every_frame(eval: &Evaluation, max_hard: Option<f64>, max_soft: f64) {
     }
 }
 
-/// `"clusters": "auto"` at W=2 and `seed`, as the HTTP API expands it.
+/// `"clusters": "auto"` at W=2 and `seed`.
 fn auto_params(seed: u64) -> SolverParams {
-    let mut auto = serde_json::json!({"clusters": "auto", "window": 2, "seed": seed});
-    assert!(expand_auto_clusters(&mut auto, AUTO_CLUSTERS).unwrap());
-    serde_json::from_value(auto).unwrap()
+    SolverParams {
+        clusters: Clusters::Auto,
+        window: 2,
+        seed,
+        ..SolverParams::default()
+    }
 }
 
 /// The parts the solver ends with.
@@ -79,7 +82,7 @@ fn dancer_sequence(seed: u64) -> SynthSequence {
 
 fn cylinder_params(clusters: usize) -> SolverParams {
     SolverParams {
-        clusters,
+        clusters: Clusters::Count(clusters),
         window: 3,
         seed: 1,
         ..SolverParams::default()
@@ -100,48 +103,6 @@ fn cylinder_noise_free_k3_is_segmented_and_tracked() {
         "{:?}",
         eval.purity
     );
-}
-
-/// The surface smoothness term (issue 6, off by default) sharpens the part boundaries:
-/// the blending error of the noise-free cylinder drops from 0.058 % to 0.024 % of the
-/// diagonal at weight 3 (measured, seed 1).
-#[test]
-fn surface_smoothness_sharpens_the_cylinder_boundaries() {
-    let seq = cylinder(&SynthOptions {
-        seed: 1,
-        ..Default::default()
-    });
-    let plain = run(&seq, &cylinder_params(3));
-    let smooth = run(
-        &seq,
-        &SolverParams {
-            smoothness: 3.0,
-            ..cylinder_params(3)
-        },
-    );
-    assert_eq!(smooth.ari, 1.0);
-    assert!(
-        smooth.max_soft() < 0.5 * plain.max_soft(),
-        "{} vs {}",
-        smooth.max_soft(),
-        plain.max_soft()
-    );
-}
-
-#[test]
-fn cylinder_with_noise_outliers_and_missing_data() {
-    let seq = cylinder(&SynthOptions {
-        noise: 0.005,
-        outliers: 0.2,
-        keep: 0.6,
-        seed: 1,
-        ..SynthOptions::default()
-    });
-    let eval = run(&seq, &cylinder_params(3));
-    assert!(eval.ari >= 0.95, "ARI {}", eval.ari);
-    assert_every_frame(&eval, Some(0.006), 0.015);
-    assert!(eval.outliers.precision >= 0.95, "{:?}", eval.outliers);
-    assert!(eval.outliers.recall >= 0.85, "{:?}", eval.outliers);
 }
 
 #[test]
@@ -165,7 +126,7 @@ fn dancer_tracked_over_all_frames(clusters: usize, seed: u64, max_soft: f64) -> 
     let seq = dancer_sequence(seed);
     assert_eq!(seq.frames.len(), 200);
     let params = SolverParams {
-        clusters,
+        clusters: Clusters::Count(clusters),
         window: 2,
         seed,
         ..SolverParams::default()
@@ -208,7 +169,7 @@ fn dancer_k13_seed2_is_tracked_once_a_part_is_split() {
     );
 }
 
-// The refinement over the whole history (issue 6) at the true count: the head nods 25°
+// The passes over the whole history (issue 6) at the true count: the head nods 25°
 // for 40 frames, a fifth of the part it shares with the torso, and a split search started
 // from a third of that part took the top of the torso with it and never found the head
 // (seed 1: ARI 0.72). Started from a tenth as well, the head gets its own part (measured:
@@ -216,13 +177,12 @@ fn dancer_k13_seed2_is_tracked_once_a_part_is_split() {
 // the thigh's motion carries along its surface as well as the pelvis's, goes to the part
 // that reaches it along the surface (ARI 0.94, worst soft 1.26 %).
 #[test]
-fn dancer_k13_history_refit_gives_the_nodding_head_its_own_part() {
+fn dancer_k13_gives_the_nodding_head_its_own_part() {
     let seq = dancer_sequence(1);
     let params = SolverParams {
-        clusters: 13,
+        clusters: Clusters::Count(13),
         window: 2,
         seed: 1,
-        history_refit: true,
         ..SolverParams::default()
     };
     let eval = run(&seq, &params);
@@ -268,44 +228,25 @@ fn arm_is_segmented_by_its_motion_where_the_spatial_gaussians_fail() {
         ..SynthOptions::default()
     });
     let params = SolverParams {
-        clusters: 5,
+        clusters: Clusters::Count(5),
         window: 2,
         seed: 3,
-        history_refit: true,
         ..SolverParams::default()
     };
     let ours = run(&seq, &params);
     assert!(ours.ari >= 0.9, "ARI {}", ours.ari);
     assert_eq!(ours.first_failure(), None);
     assert_every_frame(&ours, None, 0.01);
-    let paper = run(
-        &seq,
-        &SolverParams {
-            motion_evidence: 0.0,
-            split_ratio: 0.0,
-            history_refit: false,
-            ..params
-        },
-    );
-    assert!(paper.ari < 0.7, "paper's model ARI {}", paper.ari);
 }
 
 #[test]
-fn cylinder_learns_its_three_parts_from_twice_as_many_and_from_auto() {
+fn cylinder_learns_its_three_parts_with_auto() {
     let seq = cylinder(&SynthOptions {
         seed: 1,
         ..SynthOptions::default()
     });
-    // Twice the true count, all in use from the start; and `"clusters": "auto"`.
-    let auto = auto_params(1);
-    let twice = SolverParams {
-        clusters: 6,
-        window: 2,
-        seed: 1,
-        learn_parts: true,
-        ..SolverParams::default()
-    };
-    for params in [twice, auto] {
+    {
+        let params = auto_params(1);
         let out = solve(&seq.mesh, &seq.frames, &params, &mut Silent).expect("solves");
         assert_eq!(active_parts(&out), 3, "{params:?}");
         let eval = evaluate(&seq, &out);

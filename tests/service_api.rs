@@ -132,13 +132,8 @@ async fn clusters_auto_learns_the_number_of_parts() {
     // The points are the cylinder's vertices: the paper's observation model.
     let params = json!({"clusters": "auto", "window": 2, "seed": 1, "surface_spacing": 0});
     let job = submit(c, b, &mesh_id, &seq_id, params).await;
-    // The job says what "auto" became.
-    assert_eq!(job["params"]["clusters"], 24, "{job}");
-    assert_eq!(job["params"]["learn_parts"], true);
-    assert_eq!(job["params"]["initial_parts"], 6);
-    assert_eq!(job["params"]["registered_start"], true);
-    assert_eq!(job["params"]["history_refit"], true);
-    assert_eq!(job["params"]["coverage_refit"], true);
+    // The job keeps the word; the result lists the slots it had.
+    assert_eq!(job["params"]["clusters"], "auto", "{job}");
     let id = job["id"].as_str().unwrap();
     let job = wait_job(c, b, id, LONG, is_final).await;
     assert_eq!(job["status"], "succeeded", "{job}");
@@ -585,13 +580,12 @@ async fn every_error_class_is_problem_json() {
         ),
         (
             json!({"mesh_id": mesh_id, "sequence_id": seq_id,
-                   "params": {"clusters": "auto", "learn_parts": false}}),
+                   "params": {"clusters": "auto", "learn_parts": true}}),
             "params.learn_parts",
         ),
         (
-            json!({"mesh_id": mesh_id, "sequence_id": seq_id,
-                   "params": {"clusters": 3, "initial_parts": 4}}),
-            "params.initial_parts",
+            json!({"mesh_id": mesh_id, "sequence_id": seq_id, "params": {"clusters": -3}}),
+            "params.clusters",
         ),
         (json!({"mesh_id": mesh_id}), "body"),
     ];
@@ -777,5 +771,35 @@ async fn listings_run_newest_first_on_request() {
     let oldest_done = s.get_json("/v1/jobs?status=succeeded").await;
     assert_eq!(ids(&oldest_done), jobs);
     assert_problem(s.get("/v1/meshes?order=sideways").await, 400).await;
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auto_is_refused_where_the_server_caps_parts_below_its_slots() {
+    let s = TestServer::start(|c| c.job_limits.max_clusters = 8).await;
+    let data = cylinder_data(None);
+    let (c, b) = (&s.client, s.base.as_str());
+    let mesh_id = upload_mesh(c, b, &data).await;
+    let seq_id = upload_sequence(c, b, &data.frames).await;
+    // `auto` learns up to 24 parts; asked for, or left to the default, it is over the cap.
+    for params in [json!({"clusters": "auto"}), json!({})] {
+        let body = json!({"mesh_id": mesh_id, "sequence_id": seq_id, "params": params});
+        let p = assert_problem(s.post_json("/v1/jobs", &body).await, 422).await;
+        assert_eq!(
+            error_locations(&p),
+            vec!["params.clusters".to_string()],
+            "{p}"
+        );
+        assert_eq!(p["limit"], "max_clusters", "{p}");
+    }
+    let job = submit(
+        c,
+        b,
+        &mesh_id,
+        &seq_id,
+        json!({"clusters": 8, "surface_spacing": 0}),
+    )
+    .await;
+    assert_eq!(job["params"]["clusters"], 8, "{job}");
     s.shutdown().await;
 }

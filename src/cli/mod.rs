@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod eval;
+pub mod params;
 pub mod run;
 pub mod synth;
 

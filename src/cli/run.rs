@@ -16,14 +16,11 @@ use rigidity::io::mesh::read_mesh;
 use rigidity::io::result::{FrameDocument, ResultDocument};
 use rigidity::io::skinned::write_skinned_glb;
 use rigidity::io::{InputError, Limits};
-use rigidity::solver::{
-    AUTO_CLUSTERS, Control, FnObserver, Progress, SolverOutput, SolverParams, expand_auto_clusters,
-    solve,
-};
+use rigidity::solver::{Control, FnObserver, Progress, SolverOutput, solve};
 
 /// Options of `rigidity run`: the inputs, the output directory, and the solver's
 /// parameters (its defaults unless given; `--params` reads them from a JSON object with
-/// the field names of the service's `params`, and the flags override it).
+/// the field names of the service's `params`, and `--set` overrides it).
 #[derive(clap::Args, Debug)]
 pub struct RunArgs {
     /// The reference mesh (.glb, or .gltf with embedded buffers).
@@ -36,79 +33,9 @@ pub struct RunArgs {
     /// Directory to write the results into (created).
     #[arg(long)]
     pub out: PathBuf,
-    /// Solver parameters as a JSON file (see `SolverParams`).
-    #[arg(long)]
-    pub params: Option<PathBuf>,
-    /// Number of parts K.
-    #[arg(long)]
-    pub clusters: Option<usize>,
-    /// Sliding window W.
-    #[arg(long)]
-    pub window: Option<usize>,
-    /// Process every n-th frame.
-    #[arg(long)]
-    pub frame_step: Option<usize>,
-    /// Pairs kept per observation.
-    #[arg(long)]
-    pub neighbors: Option<usize>,
-    /// EM iterations per frame, at most.
-    #[arg(long)]
-    pub max_iterations: Option<usize>,
-    /// Relative log-likelihood change that ends a frame's EM.
-    #[arg(long)]
-    pub tolerance: Option<f64>,
-    /// Seed of the initialisation.
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Initial outlier rate.
-    #[arg(long)]
-    pub outlier_rate: Option<f64>,
-    /// One σ per part instead of a shared one.
-    #[arg(long)]
-    pub per_part_sigma: bool,
-    /// The longest edge of the mesh the mixture is made of, fraction of the diagonal
-    /// (default 0.025; 0: the paper's model, for points taken at the vertices).
-    #[arg(long)]
-    pub surface_spacing: Option<f64>,
-}
-
-impl RunArgs {
-    /// The solver parameters: defaults, then `--params`, then the flags.
-    fn solver_params(&self) -> anyhow::Result<SolverParams> {
-        let mut auto = false;
-        let mut p: SolverParams = match &self.params {
-            Some(path) => {
-                let mut value: serde_json::Value = super::read_json(path)?;
-                auto = expand_auto_clusters(&mut value, AUTO_CLUSTERS)
-                    .with_context(|| format!("in {}", path.display()))?;
-                serde_json::from_value(value)
-                    .with_context(|| format!("parsing {}", path.display()))?
-            }
-            None => SolverParams::default(),
-        };
-        macro_rules! set {
-            ($($field:ident),*) => { $(if let Some(v) = self.$field { p.$field = v; })* };
-        }
-        set!(
-            clusters,
-            window,
-            frame_step,
-            neighbors,
-            max_iterations,
-            tolerance,
-            seed,
-            outlier_rate,
-            surface_spacing
-        );
-        if self.per_part_sigma {
-            p.shared_variance = false;
-        }
-        if auto {
-            // `auto` with `--clusters N`: N is the bound, and the start fits under it.
-            p.initial_parts = p.initial_parts.min(p.clusters);
-        }
-        Ok(p)
-    }
+    /// The solver's parameters.
+    #[command(flatten)]
+    pub solver: super::params::ParamArgs,
 }
 
 /// Runs `rigidity run`.
@@ -116,7 +43,7 @@ pub fn run(a: &RunArgs) -> anyhow::Result<()> {
     let limits = Limits::default();
     let mesh = read_mesh(&super::read(&a.mesh)?, &limits).map_err(|e| input_error(&a.mesh, e))?;
     let frames = read_frames(&a.sequence, &limits)?;
-    let params = a.solver_params()?;
+    let params = a.solver.resolve(Default::default())?;
     params
         .validate(mesh.vertices.len())
         .context("invalid solver parameters")?;

@@ -85,7 +85,7 @@ pub struct FrameSummary {
     /// EM iterations run on the frame.
     pub iterations: usize,
     /// Parts in use (not retired) after the frame: K unless parts were retired, or
-    /// merged with `learn_parts`. Absent from documents written before it existed.
+    /// merged with `"clusters": "auto"`. Absent from documents written before it existed.
     #[serde(default)]
     pub parts: usize,
     /// Final log-likelihood of the frame's observations.

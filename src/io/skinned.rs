@@ -763,7 +763,7 @@ mod tests {
     fn solved(clusters: usize) -> Run {
         let seq = cylinder(&SynthOptions::default());
         let params = SolverParams {
-            clusters,
+            clusters: crate::solver::Clusters::Count(clusters),
             window: 3,
             ..Default::default()
         };

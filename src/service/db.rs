@@ -285,4 +285,51 @@ mod tests {
         assert_eq!(decode_vertex_ids(&encode_vertex_ids(&ids)), Some(ids));
         assert_eq!(decode_f32(&encode_f32(&[0.5, 2.0])), Some(vec![0.5, 2.0]));
     }
+
+    /// Migration 0003 rewrites the parameters of jobs stored before `clusters` became a
+    /// count or "auto" into ones the solver reads.
+    #[tokio::test]
+    async fn stored_parameters_of_the_old_solver_are_read_by_the_new_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = Db::open(&dir.path().join("old.sqlite3")).await.unwrap();
+        let insert = |id: &str, params: &str| {
+            sqlx::query(
+                "INSERT INTO jobs (id, mesh_id, sequence_id, frame_count, params, status, \
+                 created_at) VALUES (?, 'm', 's', 1, ?, 'succeeded', '')",
+            )
+            .bind(id.to_owned())
+            .bind(params.to_owned())
+            .execute(&db.write)
+        };
+        insert(
+            "auto",
+            r#"{"clusters": 24, "learn_parts": true, "initial_parts": 6, "history_refit": true,
+               "coverage_refit": true, "registered_start": true, "seed": 3}"#,
+        )
+        .await
+        .unwrap();
+        insert(
+            "fixed",
+            r#"{"clusters": 3, "learn_parts": false, "smoothness": 0.0, "motion_prior": 0.0,
+               "area_prior": false, "motion_prediction": false, "spatial_weight": 1.0}"#,
+        )
+        .await
+        .unwrap();
+        sqlx::raw_sql(include_str!("../../migrations/0003_solver_params_v2.sql"))
+            .execute(&db.write)
+            .await
+            .unwrap();
+        for (id, clusters) in [
+            ("auto", crate::solver::Clusters::Auto),
+            ("fixed", crate::solver::Clusters::Count(3)),
+        ] {
+            let (params,): (String,) = sqlx::query_as("SELECT params FROM jobs WHERE id = ?")
+                .bind(id)
+                .fetch_one(&db.read)
+                .await
+                .unwrap();
+            let p: crate::solver::SolverParams = serde_json::from_str(&params).unwrap();
+            assert_eq!(p.clusters, clusters, "{params}");
+        }
+    }
 }

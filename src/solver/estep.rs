@@ -57,7 +57,6 @@ impl Spatial {
         let v_count = prob.x.len();
         let mut a = vec![0.0; v_count * k];
         let mut beta = vec![0.0; v_count * k];
-        let spatial_weight = prob.params.spatial_weight;
         let lse: Vec<Real> = a
             .par_chunks_mut(k)
             .zip(beta.par_chunks_mut(k))
@@ -69,7 +68,7 @@ impl Spatial {
                     a_row[j] = if model.retired[j] {
                         Real::NEG_INFINITY
                     } else {
-                        model.log_pi[j] + spatial_weight * model.gauss[j].log_density(x) + e_row[j]
+                        model.log_pi[j] + model.gauss[j].log_density(x) + e_row[j]
                     };
                 }
                 let l = log_sum_exp(a_row.iter().copied());
@@ -79,11 +78,6 @@ impl Spatial {
                 l
             })
             .collect();
-        let lse = if prob.params.smoothness > 0.0 {
-            smooth(prob, &mut a, &mut beta)
-        } else {
-            lse
-        };
         let log_likelihood = lse.iter().sum();
 
         let threshold = prob.params.beta_threshold;
@@ -126,46 +120,6 @@ impl Spatial {
     pub fn beta_row(&self, v: usize, k: usize) -> &[Real] {
         &self.beta[v * k..(v + 1) * k]
     }
-}
-
-/// The Potts smoothness term by mean-field sweeps: `a_v(k) = a⁰_v(k) + λ · mean_u β_u(k)`
-/// over v's surface neighbours u, β recomputed from `a` after each sweep (Jacobi order,
-/// so the result does not depend on the thread count). Returns each row's log-sum-exp.
-fn smooth(prob: &Problem, a: &mut [Real], beta: &mut [Real]) -> Vec<Real> {
-    let k = prob.k;
-    let lambda = prob.params.smoothness;
-    let base = a.to_vec();
-    let mut lse = Vec::new();
-    for _ in 0..super::params::SMOOTHNESS_SWEEPS {
-        let previous = beta.to_vec();
-        lse = a
-            .par_chunks_mut(k)
-            .zip(beta.par_chunks_mut(k))
-            .enumerate()
-            .with_min_len(256)
-            .map(|(v, (a_row, b_row))| {
-                let ns = &prob.neighbours[prob.offsets[v] as usize..prob.offsets[v + 1] as usize];
-                let scale = if ns.is_empty() {
-                    0.0
-                } else {
-                    lambda / ns.len() as Real
-                };
-                for j in 0..k {
-                    let mut sum = 0.0;
-                    for &u in ns {
-                        sum += previous[u as usize * k + j];
-                    }
-                    a_row[j] = base[v * k + j] + scale * sum;
-                }
-                let l = log_sum_exp(a_row.iter().copied());
-                for j in 0..k {
-                    b_row[j] = (a_row[j] - l).exp();
-                }
-                l
-            })
-            .collect();
-    }
-    lse
 }
 
 /// Index of the largest value (the first on ties).

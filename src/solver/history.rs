@@ -1,4 +1,4 @@
-//! The refinement over the whole history ([`super::SolverParams::history_refit`]): once
+//! The refinement over the whole history ([`super::state::Stages::history`]): once
 //! every frame is final, each part's motion is re-estimated in every frame from its own
 //! vertices; a part whose vertices another part's motion carries within the noise of its
 //! own fit gives up its slot ([`plan_absorb`]); a part whose vertices one motion carries badly away from
@@ -11,7 +11,7 @@
 //! part's largest piece goes, vertex by vertex, to the touching part that carries it
 //! best ([`settle_strays`]); when the count is learnt, a part whose vertices the touching
 //! parts' motions carry, each vertex by its best, within the noise is dissolved into them
-//! ([`plan_dissolve`]); then a last refit. With `coverage_refit` the refits also
+//! ([`plan_dissolve`]); then a last refit. The refits also
 //! start from the touching parts' motions and count the observations a motion leaves
 //! unexplained ([`refit_parts`]).
 //!
@@ -129,7 +129,7 @@ impl<'a> HistoryScene<'a> {
     /// the squared excess of the distance over the frame's spacing (clipped): a vertex on
     /// the observed surface costs next to nothing wherever the samples fall, one off it
     /// pays the distance. A frame without points costs 0. The normals are the problem's
-    /// (computed when `history_refit` is on).
+    /// (computed when the history passes run).
     fn costs(
         &self,
         prob: &Problem,
@@ -169,23 +169,18 @@ impl<'a> HistoryScene<'a> {
             .collect()
     }
 
-    /// Each of frame `f`'s observations' squared distance (clipped) to the nearest of
-    /// `vertices` moved by `t`.
-    fn observation_distances(
-        &self,
-        prob: &Problem,
-        vertices: &[usize],
-        f: usize,
-        t: &RigidTransform,
-    ) -> Vec<Real> {
-        let moved: Vec<Vec3> = vertices.iter().map(|&v| t.apply(&prob.x[v])).collect();
-        let mine = Targets::new(&moved);
-        self.frames[f]
-            .points
+    /// Each of frame `f`'s observations' squared distance (clipped) to the nearest vertex
+    /// of `shape` moved by `t`: its distance, moved back by `t`, to the shape's tree.
+    fn observation_distances(&self, shape: &Shape, f: usize, t: &RigidTransform) -> Vec<Real> {
+        let points = &self.frames[f].points;
+        let Some(tree) = &shape.tree else {
+            return vec![self.clip2; points.len()];
+        };
+        let back = t.inverse();
+        points
             .iter()
             .map(|o| {
-                mine.tree
-                    .nearest_one::<SquaredEuclidean>(&as_array(o))
+                tree.nearest_one::<SquaredEuclidean>(&as_array(&back.apply(o)))
                     .distance
                     .min(self.clip2)
             })
@@ -254,8 +249,7 @@ impl<'a> HistoryScene<'a> {
 
 /// Re-estimates every active part's motion over the whole sequence from its vertices
 /// (`labels`), frame by frame as [`HistoryScene::fit`] does. Per frame the candidates are
-/// the motion the part had and the refits; with `coverage_refit` also the prediction,
-/// refined by ICP. The prediction is the motion chosen in the frame before, from the third
+/// the motion the part had, the refits and the prediction, refined by ICP. The prediction is the motion chosen in the frame before, from the third
 /// frame on carried on at the speed it came with ([`RigidTransform::extrapolate`]). In the
 /// first frame the cheapest candidate is kept; later, of those that cost within
 /// [`TIED_EXCESS`] of the least (all of them in a frame without points), the one nearest
@@ -264,14 +258,13 @@ impl<'a> HistoryScene<'a> {
 /// that the online fit gave it in a window of frames (the noisy cylinder's top with
 /// `auto`: through `synth` files at seed 2 by 11° to 45° in frames 4–5, 8–9 and 15–16;
 /// in memory at seed 3 by 11.7° in the last frame, worst soft error 1.40 %, 0.86 %
-/// now). With
-/// [`super::SolverParams::coverage_refit`] the part is also refitted from the motion of
+/// now). The part is also refitted from the motion of
 /// each part that touches it along the surface, and a frame's candidate motions (the
 /// old one among them) are judged by the vertices' cost plus the observations left
 /// unexplained: each observation's squared distance (clipped) to the nearest vertex of
 /// any part, this one moved by the candidate and the others as they were. The vertices'
 /// cost alone is satisfied wherever the part lands on observed surface, another part's
-/// included. With it the parts are refitted in turn, the largest first, each against the
+/// included. The parts are refitted in turn, the largest first, each against the
 /// others as refitted so far, and then the parts that jump out and back in a frame are
 /// settled halfway between the frames on both sides where that costs about the same
 /// ([`settle_jumps`]). `only`: the parts to refit (where `Some`), the others keep
@@ -286,13 +279,13 @@ pub(crate) fn refit_parts(
     only: Option<&[bool]>,
 ) {
     let parts: Vec<usize> = (0..prob.k).filter(|j| !model.retired[*j]).collect();
-    let cover = prob.params.coverage_refit;
     let scale2 = scene.evidence_scale2(limit);
-    let adjacent = match Surface::of(prob).filter(|_| cover) {
+    let adjacent = match Surface::of(prob) {
         Some(graph) => touching_parts(&graph, labels, &model.retired),
         None => vec![Vec::new(); prob.k],
     };
     let members = members(labels, prob.k);
+    let shapes = Shape::of_parts(prob, &members);
     let frozen: Vec<Vec<RigidTransform>> = motion.iter().map(|m| m.to_vec()).collect();
     let refit_one = |part: usize,
                      frozen: &[Vec<RigidTransform>],
@@ -308,11 +301,11 @@ pub(crate) fn refit_parts(
         let total_at = |f: usize, t: &RigidTransform| -> Real {
             let c: Real = scene.frame_costs(prob, vertices, f, t).iter().sum();
             let targets = &scene.frames[f];
-            if !cover || targets.points.is_empty() {
+            if targets.points.is_empty() {
                 return c;
             }
             let uncovered: Real = scene
-                .observation_distances(prob, vertices, f, t)
+                .observation_distances(&shapes[part], f, t)
                 .into_iter()
                 .zip(&nearest[f])
                 .map(|(d, &(d1, q1, d2))| d.min(if q1 == part { d2 } else { d1 }))
@@ -355,7 +348,7 @@ pub(crate) fn refit_parts(
             // 2.42 % against 1.10 / 0.67 / 2.08 %).
             let targets = &scene.frames[f];
             if let Some(t) = predicted
-                .filter(|_| cover && !targets.points.is_empty())
+                .filter(|_| !targets.points.is_empty())
                 .and_then(|p| best_fit(prob, &sample, targets, &[p], ICP_ITERATIONS))
             {
                 frame.push((total_at(f, &t), t));
@@ -379,83 +372,91 @@ pub(crate) fn refit_parts(
         }
         Some(chosen)
     };
-    if cover {
-        // In turn, the largest part first, each against the others as refitted so far: in
-        // parallel, against the others as they were, two wrong neighbours kept each other
-        // wrong, each rewarded for covering the observations the other left (the dancer
-        // with `auto`, seed 2: the left upper arm and forearm 11–15 % off in frames
-        // 119–123 after one more refit).
-        // Per frame, each observation's squared distance (clipped) to part q's vertices
-        // under `m`.
-        let column = |q: usize, m: &[Vec<RigidTransform>]| -> Vec<Vec<Real>> {
-            (0..scene.frames.len())
-                .into_par_iter()
-                .map(|f| scene.observation_distances(prob, &members[q], f, &m[f][q]))
-                .collect()
-        };
-        let mut current = frozen;
-        let mut columns: Vec<Column> = (0..prob.k)
-            .map(|q| (parts.contains(&q) && !members[q].is_empty()).then(|| column(q, &current)))
-            .collect();
-        let mut order: Vec<usize> = parts
-            .iter()
-            .copied()
-            .filter(|&p| only.is_none_or(|o| o[p]))
-            .collect();
-        order.sort_by_key(|&p| (std::cmp::Reverse(members[p].len()), p));
-        for part in order {
-            // Per frame and observation, as the parts are now: the squared distance
-            // (clipped) to the nearest part's vertices, that part, and the distance to the
-            // second nearest part's.
-            let nearest: Vec<Vec<(Real, usize, Real)>> = (0..scene.frames.len())
-                .into_par_iter()
-                .map(|f| {
-                    let n = scene.frames[f].points.len();
-                    let mut best = vec![(scene.clip2, usize::MAX, scene.clip2); n];
-                    for &q in &parts {
-                        let Some(c) = &columns[q] else { continue };
-                        for (b, &d) in best.iter_mut().zip(&c[f]) {
-                            if d < b.0 {
-                                *b = (d, q, b.0);
-                            } else if d < b.2 {
-                                b.2 = d;
-                            }
+    // In turn, the largest part first, each against the others as refitted so far: in
+    // parallel, against the others as they were, two wrong neighbours kept each other
+    // wrong, each rewarded for covering the observations the other left (the dancer
+    // with `auto`, seed 2: the left upper arm and forearm 11–15 % off in frames
+    // 119–123 after one more refit).
+    // Per frame, each observation's squared distance (clipped) to part q's vertices
+    // under `m`.
+    let column = |q: usize, m: &[Vec<RigidTransform>]| -> Vec<Vec<Real>> {
+        (0..scene.frames.len())
+            .into_par_iter()
+            .map(|f| scene.observation_distances(&shapes[q], f, &m[f][q]))
+            .collect()
+    };
+    let mut current = frozen;
+    let mut columns: Vec<Column> = (0..prob.k)
+        .map(|q| (parts.contains(&q) && !members[q].is_empty()).then(|| column(q, &current)))
+        .collect();
+    let mut order: Vec<usize> = parts
+        .iter()
+        .copied()
+        .filter(|&p| only.is_none_or(|o| o[p]))
+        .collect();
+    order.sort_by_key(|&p| (std::cmp::Reverse(members[p].len()), p));
+    for part in order {
+        // Per frame and observation, as the parts are now: the squared distance
+        // (clipped) to the nearest part's vertices, that part, and the distance to the
+        // second nearest part's.
+        let nearest: Vec<Vec<(Real, usize, Real)>> = (0..scene.frames.len())
+            .into_par_iter()
+            .map(|f| {
+                let n = scene.frames[f].points.len();
+                let mut best = vec![(scene.clip2, usize::MAX, scene.clip2); n];
+                for &q in &parts {
+                    let Some(c) = &columns[q] else { continue };
+                    for (b, &d) in best.iter_mut().zip(&c[f]) {
+                        if d < b.0 {
+                            *b = (d, q, b.0);
+                        } else if d < b.2 {
+                            b.2 = d;
                         }
                     }
-                    best
-                })
-                .collect();
-            if let Some(chosen) = refit_one(part, &current, &nearest) {
-                for (frame, t) in current.iter_mut().zip(chosen) {
-                    frame[part] = t;
                 }
-                // A part refitted has vertices, so it has a column.
-                columns[part] = Some(column(part, &current));
+                best
+            })
+            .collect();
+        if let Some(chosen) = refit_one(part, &current, &nearest) {
+            for (frame, t) in current.iter_mut().zip(chosen) {
+                frame[part] = t;
             }
+            // A part refitted has vertices, so it has a column.
+            columns[part] = Some(column(part, &current));
         }
-        settle_jumps(
-            prob,
-            scene,
-            &members,
-            &parts,
-            (&mut current, &mut columns),
-            scale2,
-        );
-        for (frame, c) in motion.iter_mut().zip(current) {
-            **frame = c;
-        }
-        return;
     }
-    // Without the coverage a part's choice does not depend on the others' motions.
-    let refits: Vec<(usize, Vec<RigidTransform>)> = parts
-        .par_iter()
-        .filter(|&&part| only.is_none_or(|o| o[part]))
-        .filter_map(|&part| refit_one(part, &frozen, &[]).map(|c| (part, c)))
-        .collect();
-    for (part, chosen) in refits {
-        for (frame, t) in motion.iter_mut().zip(chosen) {
-            frame[part] = t;
-        }
+    settle_jumps(
+        prob,
+        scene,
+        (&members, &shapes),
+        &parts,
+        (&mut current, &mut columns),
+        scale2,
+    );
+    for (frame, c) in motion.iter_mut().zip(current) {
+        **frame = c;
+    }
+}
+
+/// A set of vertices at their reference positions, in a k-d tree: a part's shape, which a
+/// rigid motion moves whole, so the tree serves every motion the part is tried under.
+pub(crate) struct Shape {
+    /// `None` for no vertices.
+    tree: Option<super::moves::PointTree>,
+}
+
+impl Shape {
+    pub fn new(prob: &Problem, vertices: &[usize]) -> Self {
+        let tree = (!vertices.is_empty()).then(|| {
+            let at: Vec<[Real; 3]> = vertices.iter().map(|&v| as_array(&prob.x[v])).collect();
+            super::moves::PointTree::new_from_slice(&at)
+        });
+        Self { tree }
+    }
+
+    /// The shapes of every part's `members`.
+    pub fn of_parts(prob: &Problem, members: &[Vec<usize>]) -> Vec<Self> {
+        members.par_iter().map(|m| Self::new(prob, m)).collect()
     }
 }
 
@@ -515,7 +516,7 @@ fn spike_at(
 fn settle_jumps(
     prob: &Problem,
     scene: &HistoryScene,
-    members: &[Vec<usize>],
+    (members, shapes): (&[Vec<usize>], &[Shape]),
     parts: &[usize],
     (current, columns): (&mut [Vec<RigidTransform>], &mut [Column]),
     scale2: Real,
@@ -556,13 +557,13 @@ fn settle_jumps(
         let vertices: usize = jumps.iter().map(|&(q, ..)| members[q].len()).sum();
         let allowed = SPIKE_EXCESS * scale2 * vertices as Real;
         let cost = |changed: &[(usize, RigidTransform)]| {
-            joint_frame_cost(prob, scene, members, (parts, columns), f, changed)
+            joint_frame_cost(prob, scene, (members, shapes), (parts, columns), f, changed)
         };
         if cost(&settled) <= cost(&now) + allowed {
             for (q, t) in settled {
                 current[f][q] = t;
                 if let Some(c) = columns[q].as_mut() {
-                    c[f] = scene.observation_distances(prob, &members[q], f, &t);
+                    c[f] = scene.observation_distances(&shapes[q], f, &t);
                 }
             }
         }
@@ -576,7 +577,7 @@ fn settle_jumps(
 fn joint_frame_cost(
     prob: &Problem,
     scene: &HistoryScene,
-    members: &[Vec<usize>],
+    (members, shapes): (&[Vec<usize>], &[Shape]),
     (parts, columns): (&[usize], &[Column]),
     f: usize,
     changed: &[(usize, RigidTransform)],
@@ -592,7 +593,7 @@ fn joint_frame_cost(
         .sum();
     let distances: Vec<Vec<Real>> = changed
         .iter()
-        .map(|(q, t)| scene.observation_distances(prob, &members[*q], f, t))
+        .map(|(q, t)| scene.observation_distances(&shapes[*q], f, t))
         .collect();
     let all: Vec<&Vec<Real>> = parts
         .iter()
@@ -2040,7 +2041,7 @@ struct Surface<'a> {
 }
 
 impl<'a> Surface<'a> {
-    /// The problem's graph, if it was built (the smoothness term or the history refit on).
+    /// The problem's graph, if it was built (the history passes run).
     fn of(prob: &'a Problem) -> Option<Self> {
         (prob.offsets.len() == prob.x.len() + 1).then_some(Self {
             x: prob.x,
@@ -2135,8 +2136,9 @@ mod tests {
 
     use super::*;
     use crate::geometry::Frame;
-    use crate::solver::SolverParams;
     use crate::solver::sequence::initial_model;
+    use crate::solver::state::Stages;
+    use crate::solver::{Clusters, SolverParams};
 
     /// One frame per motion, observed at the vertices `x` moved by it, a time unit apart.
     fn observed_at_vertices(x: &[Vec3], motions: &[RigidTransform]) -> Vec<Frame> {
@@ -2150,12 +2152,18 @@ mod tests {
             .collect()
     }
 
+    /// The stages of `params` with the passes over the history.
+    fn history_stages(params: &SolverParams) -> Stages {
+        Stages {
+            history: true,
+            ..Stages::of(params, usize::MAX)
+        }
+    }
+
     /// One part, refitted over the history with the coverage.
     fn one_part_covered() -> SolverParams {
         SolverParams {
-            clusters: 1,
-            history_refit: true,
-            coverage_refit: true,
+            clusters: Clusters::Count(1),
             ..SolverParams::default()
         }
     }
@@ -2232,7 +2240,7 @@ mod tests {
             .collect::<Vec<_>>();
         let frames = observed_at_vertices(&x, &truth);
         let params = one_part_covered();
-        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
         let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let limit = 0.01 * prob.diag;
         let scene = HistoryScene::new(&prob, &[0, 1, 2, 3], 2.5 * limit);
@@ -2281,7 +2289,7 @@ mod tests {
             2
         ];
         let params = SolverParams::default();
-        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
         let sample: Vec<usize> = (0..x.len()).collect();
         let along = |step: Real, jump: Vec3| -> Vec<RigidTransform> {
             (0..5)
@@ -2335,13 +2343,14 @@ mod tests {
         let jumped: Vec<RigidTransform> = (0..5).map(at).collect();
         for (observed, expected) in [(&truth, truth[2]), (&jumped, at(2))] {
             let frames = observed_at_vertices(&x, observed);
-            let prob = Problem::new(&x, &triangles, &frames, &params);
+            let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
             let limit = 0.01 * prob.diag;
             let scene = HistoryScene::new(&prob, &[0, 1, 2, 3, 4], 2.5 * limit);
             let mut current: Vec<Vec<RigidTransform>> = (0..5).map(|f| vec![at(f)]).collect();
+            let shapes = vec![Shape::new(&prob, &all)];
             let mut columns = vec![Some(
                 (0..5)
-                    .map(|f| scene.observation_distances(&prob, &all, f, &current[f][0]))
+                    .map(|f| scene.observation_distances(&shapes[0], f, &current[f][0]))
                     .collect::<Vec<_>>(),
             )];
             let members = vec![all.clone()];
@@ -2349,7 +2358,7 @@ mod tests {
             settle_jumps(
                 &prob,
                 &scene,
-                &members,
+                (&members, &shapes),
                 &[0],
                 (&mut current, &mut columns),
                 scale2,
@@ -2565,10 +2574,10 @@ mod tests {
         let (x, triangles) = tube();
         let (truth, motion, frames) = bent_tube(&x, 8);
         let params = SolverParams {
-            clusters: 2,
+            clusters: Clusters::Count(2),
             ..one_part_covered()
         };
-        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
         let limit = 0.01 * prob.diag;
         let scene = HistoryScene::new(&prob, &(0..8).collect::<Vec<_>>(), 2.5 * limit);
         let mut labels = truth.clone();
@@ -2618,10 +2627,10 @@ mod tests {
         let truth: Vec<RigidTransform> = (0..frames_n).map(|f| turned(f, 0.0)).collect();
         let frames = observed_at_vertices(&x, &truth);
         let params = SolverParams {
-            clusters: 2,
+            clusters: Clusters::Count(2),
             ..one_part_covered()
         };
-        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
         let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let limit = 0.01 * prob.diag;
         let indices: Vec<usize> = (0..frames_n).collect();
@@ -2643,7 +2652,7 @@ mod tests {
         // The upper three rings bent about the x axis at the hinge, 10° more each frame,
         // the lower three standing still: no one motion carries both.
         let (rings, motion, frames) = bent_tube(&x, frames_n);
-        let prob = Problem::new(&x, &triangles, &frames, &params);
+        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
         let scene = HistoryScene::new(&prob, &indices, 2.5 * limit);
         let mut cache = UnionCache::default();
         assert_eq!(

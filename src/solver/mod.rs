@@ -80,10 +80,6 @@
 //!   below σ0 · 0.7^(i+1) at iteration i of a frame's EM, so transforms settle at a
 //!   coarse scale before correspondences sharpen (it keeps short tube-like parts from
 //!   locking into a spin).
-//! - Optional, off by default (measured, not better on our data): a constant-velocity
-//!   start (`motion_prediction`), a Potts term on β along the surface (`smoothness`), a
-//!   weaker spatial prior (`spatial_weight`) and a prior of each part's motion towards the
-//!   previous frame's (`motion_prior`).
 //!
 //! ## Speed
 //!
@@ -120,8 +116,8 @@ pub use output::{
     StopReason,
 };
 pub use params::{
-    AUTO_CLUSTERS, CandidateSearch, MAX_FETCH, MAX_NEIGHBORS, MAX_RESTARTS, SolverParams,
-    expand_auto_clusters,
+    AUTO_CLUSTERS, AUTO_INITIAL_PARTS, CandidateSearch, Clusters, MAX_FETCH, MAX_NEIGHBORS,
+    MAX_RESTARTS, SolverParams,
 };
 pub use sequence::MAX_RESEEDS;
 
@@ -233,13 +229,25 @@ pub fn solve(
 ) -> Result<SolverOutput, SolverError> {
     validate_input(mesh, frames)?;
     params.validate(mesh.vertices.len())?;
+    let stages = state::Stages::of(params, mesh.vertices.len());
+    solve_stages(mesh, frames, params, stages, observer)
+}
+
+/// [`solve`] with its `stages` given (the tests switch stages one at a time).
+pub(crate) fn solve_stages(
+    mesh: &Mesh,
+    frames: &[Frame],
+    params: &SolverParams,
+    stages: state::Stages,
+    observer: &mut dyn Observer,
+) -> Result<SolverOutput, SolverError> {
     let spacing = params.surface_spacing * mesh.bbox().diagonal();
     let refined = surface::refine(&mesh.vertices, &mesh.triangles, spacing);
     let (x, triangles) = match &refined {
         Some(r) => (&r.vertices[..], &r.triangles[..]),
         None => (&mesh.vertices[..], &mesh.triangles[..]),
     };
-    let problem = state::Problem::new(x, triangles, frames, params);
+    let problem = state::Problem::new(x, triangles, frames, params, stages);
     let mut output = solve_problem(&problem, params, observer)?;
     if let Some(r) = &refined {
         restrict(&mut output, r, mesh.vertices.len());

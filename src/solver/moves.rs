@@ -386,7 +386,7 @@ pub(crate) fn plan_merge(
     best.map(|b| (b.2, b.3))
 }
 
-/// Frames a sequence must have run before parts may merge for agreeing (`learn_parts`).
+/// Frames a sequence must have run before parts may merge for agreeing (with `"clusters": "auto"`).
 /// 10 merged the cylinder's parts across the joint before its bend showed (frames 12–19
 /// then 1.4 % off); the final merge over the whole history catches what is left.
 const AGREE_MIN_FRAMES: usize = 20;
@@ -397,7 +397,7 @@ const AGREE_DISTANCE: Real = 0.02;
 /// Agreement only counts once some pair of parts has moved this many times further apart.
 const AGREE_CONTRAST: Real = 10.0;
 
-/// With [`super::SolverParams::learn_parts`]: the pair `(into, from)` of active parts whose
+/// With [`super::state::Stages::learn_parts`]: the pair `(into, from)` of active parts whose
 /// motions agreed within the noise over the frames so far and the window (the mean over
 /// the past frames, and the largest in the window, of the mean squared displacement of
 /// `from`'s region within `max(3σ, 2 % of the diagonal)`²; 1 % left the dancer with 21
@@ -928,7 +928,7 @@ pub(crate) fn plan_birth_outliers(
     Some(scene.plan(window, part, (keep, leave), t, gain))
 }
 
-/// Final merge (`learn_parts`): runs of this many consecutive frames are compared.
+/// Final merge (with `"clusters": "auto"`): runs of this many consecutive frames are compared.
 pub(crate) const HISTORY_SPAN: usize = 10;
 /// ... and two parts are one when either's motion carries the other's vertices as close
 /// to the nearest observations, within this fraction of the diagonal (RMS excess), in
@@ -1005,7 +1005,7 @@ pub(crate) fn history_limit(prob: &Problem, model: &Model) -> Real {
 }
 
 /// How well each part's motion explains every part's vertices over the whole sequence,
-/// for the final merge of [`super::SolverParams::learn_parts`], two ways: each vertex's
+/// for the final merge of [`super::state::Stages::learn_parts`], two ways: each vertex's
 /// distance to the nearest observation of the frame (clipped), and each observation's
 /// distance to the vertex it was matched to, weighted by its inlier probability. The
 /// first is fair to both motions (the matches were made by the vertex's own part), the
@@ -1095,7 +1095,7 @@ impl HistoryFit {
     }
 }
 
-/// The next final merge (`learn_parts`) as `(into, from)`: the smallest part when it is
+/// The next final merge (with `"clusters": "auto"`) as `(into, from)`: the smallest part when it is
 /// [`TINY_PART`], into the part whose motion carries its vertices nearest to the
 /// observations; otherwise the pair with the smallest excess by the nearest observations
 /// within [`HISTORY_CLEAR`] × `limit` (a distance), or within `limit` when its excess by
@@ -1146,7 +1146,9 @@ mod tests {
     use super::*;
     use crate::geometry::Frame;
     use crate::solver::SolverParams;
+    use crate::solver::params::Clusters;
     use crate::solver::sequence::initial_model;
+    use crate::solver::state::Stages;
 
     /// A bar along x whose half x > 0 is turned by 30° about y: the observations are the
     /// moved vertices, each given to part 0 with γ = 1.
@@ -1175,7 +1177,7 @@ mod tests {
 
     fn params(clusters: usize) -> SolverParams {
         SolverParams {
-            clusters,
+            clusters: Clusters::Count(clusters),
             ..SolverParams::default()
         }
     }
@@ -1205,7 +1207,7 @@ mod tests {
     fn two_motions_split_a_part_at_its_hinge() {
         let (x, frames, bend) = bent_bar();
         let params = params(2);
-        let prob = Problem::new(&x, &[], &frames, &params);
+        let prob = Problem::new(&x, &[], &frames, &params, Stages::of(&params, x.len()));
         let window = window_of(vec![RigidTransform::identity(); 2]);
         let gamma = gamma_on_part(x.len(), 0);
         let plan = two_motions(&prob, &window, &[gamma], 0).expect("two motions fit");
@@ -1230,7 +1232,7 @@ mod tests {
         let (x, mut frames, bend) = bent_bar();
         frames[0].points = x.iter().map(|v| bend.apply(v)).collect();
         let params = params(2);
-        let prob = Problem::new(&x, &[], &frames, &params);
+        let prob = Problem::new(&x, &[], &frames, &params, Stages::of(&params, x.len()));
         let window = window_of(vec![bend; 2]);
         let gamma = gamma_on_part(x.len(), 0);
         assert!(two_motions(&prob, &window, &[gamma], 0).is_none());
@@ -1240,7 +1242,7 @@ mod tests {
     fn merging_keeps_the_mixture_normalised_and_frees_the_slot() {
         let (x, frames, _) = bent_bar();
         let params = params(3);
-        let prob = Problem::new(&x, &[], &frames, &params);
+        let prob = Problem::new(&x, &[], &frames, &params, Stages::of(&params, x.len()));
         let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         model.evidence[0] = -5.0;
         model.evidence[1] = -1.0;
@@ -1258,7 +1260,7 @@ mod tests {
     fn a_merge_must_cost_less_than_the_split_saves() {
         let (x, frames, _) = bent_bar();
         let params = params(3);
-        let prob = Problem::new(&x, &[], &frames, &params);
+        let prob = Problem::new(&x, &[], &frames, &params, Stages::of(&params, x.len()));
         let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let k = 3;
         // Parts 1 and 2 moved 1 % of the diagonal apart at most; part 0 far from both.
@@ -1301,7 +1303,7 @@ mod tests {
         let (frame, bend29) = bent(&x, 29.0);
         let frames = vec![frame];
         let params = params(2);
-        let prob = Problem::new(&x, &[], &frames, &params);
+        let prob = Problem::new(&x, &[], &frames, &params, Stages::of(&params, x.len()));
         let moved: Vec<usize> = (0..x.len()).filter(|v| x[*v].x > 0.0).collect();
         let still: Vec<usize> = (0..x.len()).filter(|v| x[*v].x <= 0.0).collect();
         let id = RigidTransform::identity();
@@ -1326,7 +1328,7 @@ mod tests {
     fn the_final_merge_joins_parts_that_explain_each_other_and_only_those() {
         let (x, frames, bend) = bent_bar();
         let params = params(3);
-        let prob = Problem::new(&x, &[], &frames, &params);
+        let prob = Problem::new(&x, &[], &frames, &params, Stages::of(&params, x.len()));
         let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         // The bent half in two parts with the same motion; the straight half in a third.
         let labels: Vec<usize> = x
@@ -1370,7 +1372,7 @@ mod tests {
     fn parts_that_always_agreed_merge_once_the_sequence_has_moved() {
         let (x, frames, _) = bent_bar();
         let params = params(3);
-        let prob = Problem::new(&x, &[], &frames, &params);
+        let prob = Problem::new(&x, &[], &frames, &params, Stages::of(&params, x.len()));
         let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let k = 3;
         model.sigma2 = vec![prob.sigma2_floor(); k];

@@ -8,7 +8,7 @@ use super::estep::{Gamma, Spatial, rotations};
 use super::procrustes::Moments;
 use super::spatial::SpatialGaussian;
 use super::state::{Model, Problem, WindowFrame};
-use crate::geometry::{Mat3, Real, RigidTransform, Vec3};
+use crate::geometry::{Mat3, Real, Vec3};
 
 /// Observations per chunk of the parallel reductions. Fixed, so that the order of
 /// floating-point additions does not depend on the number of threads.
@@ -202,20 +202,7 @@ pub(crate) fn m_step(
     // Transforms (eqs. 22–26) then σ (eq. 27 with the factor 3).
     let mut residual = vec![0.0; k];
     let mut weight = vec![0.0; k];
-    // The motion prior pulls each frame's transforms towards the frame before it in the
-    // window (the oldest towards where it stands). Nothing to prepare when it is off.
-    let (predicted, prior_points): (Vec<Vec<RigidTransform>>, Vec<[Vec3; 7]>) =
-        if prob.params.motion_prior > 0.0 {
-            (
-                (0..window.len())
-                    .map(|i| window[i.saturating_sub(1)].transforms.clone())
-                    .collect(),
-                model.gauss.iter().map(region_points).collect(),
-            )
-        } else {
-            (Vec::new(), Vec::new())
-        };
-    for (i, (frame, (acc, starving))) in window.iter_mut().zip(&accs).enumerate() {
+    for (frame, (acc, starving)) in window.iter_mut().zip(&accs) {
         for j in 0..k {
             if model.retired[j] {
                 continue;
@@ -230,19 +217,7 @@ pub(crate) fn m_step(
                     let r = &acc[j].region;
                     r.residual(t) <= REGION_FIT_RATIO * 3.0 * r.w * model.sigma2[j]
                 });
-            let own = || {
-                let prior = prob.params.motion_prior * acc[j].own.w / 7.0;
-                if prior > 0.0 {
-                    let mut m = acc[j].own;
-                    let p = &predicted[i][j];
-                    for x in &prior_points[j] {
-                        m.add(prior, x, &p.apply(x));
-                    }
-                    m.solve(MIN_FIT_MASS)
-                } else {
-                    acc[j].own.solve(MIN_FIT_MASS)
-                }
-            };
+            let own = || acc[j].own.solve(MIN_FIT_MASS);
             if let Some(t) = region.or_else(own) {
                 frame.transforms[j] = t;
             }
@@ -265,19 +240,6 @@ pub(crate) fn m_step(
         }
     }
     MStepReport { mass }
-}
-
-/// Seven points that stand for a part's region in the motion prior: the mean of its
-/// spatial Gaussian and one standard deviation either way along each principal axis.
-fn region_points(g: &SpatialGaussian) -> [Vec3; 7] {
-    let eigen = g.covariance.symmetric_eigen();
-    let mut out = [g.mean; 7];
-    for a in 0..3 {
-        let axis = eigen.eigenvectors.column(a) * eigen.eigenvalues[a].max(0.0).sqrt();
-        out[1 + 2 * a] = g.mean + axis;
-        out[2 + 2 * a] = g.mean - axis;
-    }
-    out
 }
 
 /// Column sums of a row-major `rows × k` matrix, added in row order.

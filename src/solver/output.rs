@@ -85,8 +85,8 @@ pub enum PartEventKind {
 }
 
 /// The result for one processed frame. σ, α, the rms and the per-observation results
-/// are those of the frame's E-step when it left the window; with `learn_parts` or
-/// `history_refit`, of its E-step again under the final model and motions, once the
+/// are those of the frame's E-step when it left the window; with `"clusters": "auto"`,
+/// of its E-step again under the final model and motions, once the
 /// passes over the whole history are done.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameResult {

@@ -41,10 +41,7 @@ const LLOYD_ITERATIONS: usize = 10;
 pub(crate) fn initial_model(prob: &Problem, rng: &mut ChaCha8Rng) -> Model {
     let k = prob.k;
     // Slots past `initial_parts` start retired: free for the split and birth moves.
-    let start = match prob.params.initial_parts {
-        0 => k,
-        n => n.min(k),
-    };
+    let start = prob.stages.initial_parts.min(k);
     let labels = kmeans_pp(prob.x, start, LLOYD_ITERATIONS, rng);
     let mut gauss: Vec<SpatialGaussian> = Vec::with_capacity(k);
     let mut log_pi = Vec::with_capacity(k);
@@ -233,16 +230,16 @@ pub(crate) fn run(
         finalized[leaving.ordinal] = Some(finalize(prob, &model, &leaving).0);
     }
     let last = processed.last().copied().unwrap_or(0);
-    let merged = if params.learn_parts {
+    let merged = if prob.stages.learn_parts {
         history_merges(prob, &mut model, &finalized, &mut events, last)
     } else {
         Vec::new()
     };
-    if params.history_refit {
+    if prob.stages.history {
         history_refit(prob, &mut model, &mut finalized, &mut events, last, &merged);
     }
     let spatial = Spatial::compute(prob, &model);
-    if params.learn_parts || params.history_refit {
+    if prob.stages.learn_parts || prob.stages.history {
         judge_again(prob, &model, &spatial, &mut finalized);
     }
     let frames = processed
@@ -406,7 +403,7 @@ fn part_moves(
     };
     let blocked: Vec<bool> = (0..prob.k).map(cooling).collect();
     let mut merged_agreeing = false;
-    if prob.params.learn_parts {
+    if prob.stages.learn_parts {
         let seen = window.back().expect("window is not empty").ordinal + 1;
         let frames: &[WindowFrame] = window.make_contiguous();
         if let Some((into, from)) = plan_agreeing_merge(prob, model, frames, gammas, &blocked, seen)
@@ -489,7 +486,7 @@ fn part_moves(
             .flatten()
             .map(|f| (f.index, &mut f.transforms)),
     );
-    if prob.params.learn_parts {
+    if prob.stages.learn_parts {
         rerecord_disagreement(
             prob,
             model,
@@ -512,9 +509,8 @@ fn part_moves(
 }
 
 /// The transforms a frame entering the window starts from: the identity for the first
-/// frame, else the newest window frame's, or their constant-velocity prediction
-/// ([`predict`], with `motion_prediction`), each part then registered on the frame's
-/// points ([`registered_start`], with `registered_start`).
+/// frame, else the newest window frame's, each part then registered on the frame's
+/// points where it moves fast ([`registered_start`], with `"clusters": "auto"`).
 fn frame_start(
     prob: &Problem,
     model: &Model,
@@ -523,7 +519,6 @@ fn frame_start(
     ordinal: usize,
     index: usize,
 ) -> Vec<RigidTransform> {
-    let params = prob.params;
     let Some(last) = window.back() else {
         return vec![RigidTransform::identity(); prob.k];
     };
@@ -534,22 +529,20 @@ fn frame_start(
     } else {
         None
     };
-    let velocity = before
-        .filter(|_| params.motion_prediction || params.registered_start)
-        .map(|before| velocity_step(&last.transforms, before));
-    let start = match &velocity {
-        Some(velocity) if params.motion_prediction => {
-            predict(prob, model, &last.transforms, velocity)
-        }
-        _ => last.transforms.clone(),
-    };
-    match velocity {
-        Some(velocity) if params.registered_start => {
-            registered_start(prob, model, &start, (&last.transforms, &velocity), index)
-        }
+    let Some(velocity) = before
+        .filter(|_| prob.stages.registered_start)
+        .map(|before| velocity_step(&last.transforms, before))
+    else {
         // Without a step no part has moved, and none is registered.
-        _ => start,
-    }
+        return last.transforms.clone();
+    };
+    registered_start(
+        prob,
+        model,
+        &last.transforms,
+        (&last.transforms, &velocity),
+        index,
+    )
 }
 
 /// Each part's constant-velocity step `T^t = T^{t-1} (T^{t-2})^{-1} T^{t-1}` from its
@@ -575,7 +568,7 @@ const START_VERTICES: usize = 400;
 /// Parts with fewer vertices keep their start: a few vertices fit anywhere.
 const MIN_START_VERTICES: usize = 8;
 
-/// With [`super::SolverParams::registered_start`]: each active part that moved more than
+/// With [`super::state::Stages::registered_start`]: each active part that moved more than
 /// σ0 in the last step (RMS over its region: its constant-velocity step `velocity` from
 /// `last`, the newest window frame's transforms) and whose `start` is off the frame's
 /// points ([`START_GATE`]) is registered on them by trimmed ICP of its vertices (β's
@@ -633,30 +626,6 @@ fn registered_start(
                 }
             }
             best.0
-        })
-        .collect()
-}
-
-/// Constant-velocity start of a frame entering the window: each part's `velocity` step
-/// ([`velocity_step`]), except that a part whose step would move its spatial Gaussian
-/// (mean and spread) by more than σ0 keeps `T^{t-1}` (`last`): a part that is not refitted
-/// must not keep extrapolating.
-fn predict(
-    prob: &Problem,
-    model: &Model,
-    last: &[RigidTransform],
-    velocity: &[RigidTransform],
-) -> Vec<RigidTransform> {
-    let limit2 = prob.sigma2_reset();
-    last.iter()
-        .zip(velocity)
-        .zip(&model.gauss)
-        .map(|((l, p), g)| {
-            if displacement2(p, l, g) <= limit2 {
-                *p
-            } else {
-                *l
-            }
         })
         .collect()
 }
@@ -795,7 +764,7 @@ fn accumulate_evidence(prob: &Problem, model: &mut Model, frame: &WindowFrame, g
     }
 }
 
-/// The final merge of [`super::SolverParams::learn_parts`], once every frame is final:
+/// The final merge of [`super::state::Stages::learn_parts`], once every frame is final:
 /// parts too small to tell from a neighbour, and pairs either of whose motions carries the
 /// other's vertices as close to the observations in every run of frames
 /// ([`plan_history_merge`]), become one, until no pair agrees. Each merge is an event of
@@ -857,7 +826,7 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
         .collect()
 }
 
-/// The refinement over the whole history ([`super::SolverParams::history_refit`]), once
+/// The refinement over the whole history ([`super::state::Stages::history`]), once
 /// every frame is final: every part's motion re-estimated from its own vertices
 /// ([`refit_parts`]); the vertices of each part that the final merge merged whole
 /// (`merged`) given to the part touching them that takes them ([`plan_redistribute`]),
@@ -872,10 +841,10 @@ fn final_motion(finalized: &mut [Option<Finalized>]) -> Vec<&mut Vec<RigidTransf
 /// ([`settle_ambiguous`]), the pieces of a part cut off along the surface from its
 /// largest moved to the touching part that carries them best ([`settle_strays`]); where a
 /// split found no slot and this left parts smaller than a split's side, those dissolved,
-/// every part refitted, and the splits and the relabelling run once more; with
-/// `learn_parts` the parts whose vertices the touching parts' motions carry within the
-/// noise dissolved into them ([`plan_dissolve`]), and every part refitted; last, with
-/// `coverage_refit`, every vertex on a boundary between parts given to the part whose
+/// every part refitted, and the splits and the relabelling run once more; when the count
+/// is learnt the parts whose vertices the touching parts' motions carry within the
+/// noise dissolved into them ([`plan_dissolve`]), and every part refitted; last, every
+/// vertex on a boundary between parts given to the part whose
 /// motion covers its place where that is clear, the motions kept. Each split,
 /// merge and dissolution (a merge into the part that takes most of its vertices) is an
 /// event of the last frame.
@@ -1004,7 +973,7 @@ fn history_refit(
         split(model, finalized, events, &mut searched);
         relabel(model, finalized);
     }
-    if prob.params.learn_parts {
+    if prob.stages.learn_parts {
         dissolve_all(
             prob,
             model,
@@ -1020,9 +989,6 @@ fn history_refit(
     // boundary between parts) go sharply to the part that carries them best where what
     // they leave uncovered shows it ([`plan_boundaries`]).
     let settle_boundaries = |model: &mut Model, finalized: &[Option<Finalized>], every: bool| {
-        if !prob.params.coverage_refit {
-            return;
-        }
         let blend = blended_parts(&Spatial::compute(prob, model).beta, prob.k);
         let (retired, motion) = (model.retired.clone(), motion_of(finalized));
         move_through_evidence(prob, model, REDISTRIBUTE_MARGIN, |labels| {

@@ -3,7 +3,7 @@
 
 use crate::geometry::{Aabb, Frame, Real, RigidTransform, Vec3};
 
-use super::params::SolverParams;
+use super::params::{AUTO_INITIAL_PARTS, SolverParams};
 use super::spatial::SpatialGaussian;
 
 /// Fixed inputs and the constants derived from them.
@@ -14,7 +14,9 @@ pub(crate) struct Problem<'a> {
     /// All frames of the sequence.
     pub frames: &'a [Frame],
     pub params: &'a SolverParams,
-    /// Number of parts K.
+    /// What the solve runs, from `params.clusters`.
+    pub stages: Stages,
+    /// Number of part slots K (`stages.k`).
     pub k: usize,
     /// Diagonal of the reference bounding box: the unit of σ floors and resets.
     pub diag: Real,
@@ -23,15 +25,14 @@ pub(crate) struct Problem<'a> {
     /// `log Vol^t` of the observation space of every frame: its points' bounding box,
     /// with a margin.
     pub log_vol_obs: Vec<Real>,
-    /// `log` of the prior of an observation being drawn from each vertex: `−log |V|`, or
-    /// the log of the vertex's share of the surface area (`area_prior`).
+    /// `log` of the prior of an observation being drawn from each vertex: `−log |V|`.
     pub log_vertex_prior: Vec<Real>,
-    /// The welded surface graph (empty unless the smoothness term is on): vertex v's
+    /// The welded surface graph (empty unless the history passes run): vertex v's
     /// neighbours are `neighbours[offsets[v]..offsets[v + 1]]`.
     pub offsets: Vec<u32>,
     pub neighbours: Vec<u32>,
     /// Unit vertex normals, area-weighted over the incident triangles (zero for a vertex
-    /// on none); empty unless `history_refit` is on.
+    /// on none); empty unless the history passes run.
     pub normals: Vec<Vec3>,
 }
 
@@ -73,31 +74,40 @@ fn vertex_normals(x: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
         .collect()
 }
 
-/// `log` of each vertex's prior of being the source of an observation: uniform, or its
-/// share of the surface area (a third of each incident triangle's). A vertex with no
-/// area (not on any triangle, or only on degenerate ones) gets a thousandth of the mean
-/// vertex area, so that it stays matchable.
-fn vertex_prior(x: &[Vec3], triangles: &[[u32; 3]], by_area: bool) -> Vec<Real> {
-    let uniform = || vec![-(x.len() as Real).ln(); x.len()];
-    if !by_area {
-        return uniform();
-    }
-    let mut area = vec![0.0; x.len()];
-    for t in triangles {
-        let [a, b, c] = t.map(|i| x[i as usize]);
-        let third = (b - a).cross(&(c - a)).norm() / 6.0;
-        for i in t {
-            area[*i as usize] += third;
+/// What a solve runs besides the window's EM and its moves (`docs/algorithm.md` §2.6),
+/// resolved from `clusters`. Every solve registers fast-moving parts' starts on each
+/// frame's points and ends with the passes over the whole history; `"auto"` also learns
+/// the number of parts. (On the accuracy suite's surface capture at the true count, seeds
+/// 1–2, the history passes and registered starts took the real models' failure rate from
+/// 69 % to 38 % and the creatures' median soft error from 1.15 % to 0.83 %, at twice the
+/// time.) The tests switch stages one at a time through [`super::solve_stages`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Stages {
+    /// Part slots K.
+    pub k: usize,
+    /// Parts in use at the start; the other slots are free for the split and birth moves.
+    pub initial_parts: usize,
+    /// Parts whose motions agree merge, and the final merges and dissolving run.
+    pub learn_parts: bool,
+    /// Fast-moving parts start each frame registered on its points.
+    pub registered_start: bool,
+    /// The passes over the whole history after the last frame.
+    pub history: bool,
+}
+
+impl Stages {
+    /// The stages of `params` on a mesh of `vertex_count` (original) vertices.
+    pub fn of(params: &SolverParams, vertex_count: usize) -> Self {
+        let k = params.clusters.slots(vertex_count);
+        let auto = params.clusters.is_auto();
+        Self {
+            k,
+            initial_parts: if auto { AUTO_INITIAL_PARTS.min(k) } else { k },
+            learn_parts: auto,
+            registered_start: true,
+            history: true,
         }
     }
-    let total: Real = area.iter().sum();
-    if !(total > 0.0 && total.is_finite()) {
-        return uniform();
-    }
-    let least = 1e-3 * total / x.len() as Real;
-    let area: Vec<Real> = area.into_iter().map(|a| a.max(least)).collect();
-    let log_total = area.iter().sum::<Real>().ln();
-    area.into_iter().map(|a| a.ln() - log_total).collect()
 }
 
 impl<'a> Problem<'a> {
@@ -106,6 +116,7 @@ impl<'a> Problem<'a> {
         triangles: &[[u32; 3]],
         frames: &'a [Frame],
         params: &'a SolverParams,
+        stages: Stages,
     ) -> Self {
         let reference = Aabb::from_points(x);
         let diag = reference.diagonal();
@@ -124,14 +135,15 @@ impl<'a> Problem<'a> {
             x,
             frames,
             params,
-            k: params.clusters,
+            stages,
+            k: stages.k,
             diag,
             log_vol_ref,
             log_vol_obs,
-            log_vertex_prior: vertex_prior(x, triangles, params.area_prior),
+            log_vertex_prior: vec![-(x.len() as Real).ln(); x.len()],
             offsets: Vec::new(),
             neighbours: Vec::new(),
-            normals: if params.history_refit {
+            normals: if stages.history {
                 vertex_normals(x, triangles)
             } else {
                 Vec::new()
@@ -140,12 +152,12 @@ impl<'a> Problem<'a> {
         .with_surface_graph(triangles)
     }
 
-    /// Builds the welded surface graph when the smoothness term or the history refit is
-    /// on (its settling of ambiguous vertices walks it): vertices at the same position
+    /// Builds the welded surface graph when the history passes run (their settling of
+    /// ambiguous vertices walks it): vertices at the same position
     /// are one node (each copy's neighbours are the union of the copies'), edges come
     /// from the triangles.
     fn with_surface_graph(mut self, triangles: &[[u32; 3]]) -> Self {
-        if !(self.params.smoothness > 0.0 || self.params.history_refit) {
+        if !self.stages.history {
             return self;
         }
         let n = self.x.len();
@@ -258,42 +270,4 @@ pub(crate) struct WindowFrame {
     pub ordinal: usize,
     pub transforms: Vec<RigidTransform>,
     pub alpha: Real,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_area_prior_follows_each_vertex_s_share_of_the_surface() {
-        // Two triangles sharing the edge 1–2: the second is four times the first.
-        let x = [
-            Vec3::new(0.0, 0.0, 0.0),
-            Vec3::new(1.0, 0.0, 0.0),
-            Vec3::new(0.0, 1.0, 0.0),
-            Vec3::new(2.0, 2.0, 0.0),
-            Vec3::new(5.0, 5.0, 5.0),
-        ];
-        let triangles = [[0, 1, 2], [1, 3, 2]];
-        let prior: Vec<Real> = vertex_prior(&x, &triangles, true)
-            .iter()
-            .map(|l| l.exp())
-            .collect();
-        let total: Real = prior.iter().sum();
-        assert!((total - 1.0).abs() < 1e-12);
-        // Areas 0.5 and 1.5: vertex 0 has a third of the first, 1 and 2 a third of both,
-        // 3 a third of the second; vertex 4 is on no triangle and gets a small floor.
-        let third = [0.5 / 3.0, 2.0 / 3.0, 2.0 / 3.0, 1.5 / 3.0];
-        for (p, a) in prior.iter().zip(third) {
-            assert!((p / prior[0] - a / third[0]).abs() < 1e-9, "{prior:?}");
-        }
-        assert!(prior[4] > 0.0 && prior[4] < 0.01 * prior[0], "{prior:?}");
-        // Off, or with no triangles: 1/|V|.
-        for uniform in [
-            vertex_prior(&x, &triangles, false),
-            vertex_prior(&x, &[], true),
-        ] {
-            assert!(uniform.iter().all(|l| (l.exp() - 0.2).abs() < 1e-12));
-        }
-    }
 }

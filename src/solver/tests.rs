@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::estep::{Spatial, e_step_frame};
 use super::sequence::initial_model;
-use super::state::{Problem, WindowFrame};
+use super::state::{Problem, Stages, WindowFrame};
 use super::*;
 use crate::geometry::{Frame, Mesh, RigidTransform, Vec3};
 
@@ -55,7 +55,7 @@ fn hinged_bar(frames: usize, angle_per_frame: Real, seed: u64) -> (Mesh, Vec<Fra
 
 fn small_params() -> SolverParams {
     SolverParams {
-        clusters: 2,
+        clusters: Clusters::Count(2),
         window: 2,
         max_iterations: 30,
         ..SolverParams::default()
@@ -118,7 +118,13 @@ fn both_e_steps(
             fetch: 40,
             ..small_params()
         };
-        let prob = Problem::new(&mesh.vertices, &mesh.triangles, frames, &params);
+        let prob = Problem::new(
+            &mesh.vertices,
+            &mesh.triangles,
+            frames,
+            &params,
+            Stages::of(&params, mesh.vertices.len()),
+        );
         let mut model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(3));
         // A σ comparable to the vertex spacing: the sparse tables must then hold almost
         // all of the mass.
@@ -193,26 +199,27 @@ fn dense_em_never_decreases_the_log_likelihood() {
 fn same_seed_same_output_on_one_and_two_threads() {
     let (mesh, frames, _) = hinged_bar(5, 0.08, 6);
     let params = small_params();
-    let run = |params: &SolverParams, threads| {
+    let run = |stages: Stages, threads| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap()
-            .install(|| solve(&mesh, &frames, params, &mut Silent).unwrap())
+            .install(|| solve_stages(&mesh, &frames, &params, stages, &mut Silent).unwrap())
     };
-    let one = run(&params, 1);
-    let two = run(&params, 2);
+    let fixed = Stages::of(&params, mesh.vertices.len());
+    let one = run(fixed, 1);
+    let two = run(fixed, 2);
     assert_eq!(one, two, "outputs differ between 1 and 2 threads");
     // Learning the parts too (its final merge reads every frame in parallel).
-    let learn = SolverParams {
-        clusters: 4,
+    let learn = Stages {
+        k: 4,
         initial_parts: 3,
         learn_parts: true,
-        ..params.clone()
+        ..fixed
     };
     assert_eq!(
-        run(&learn, 1),
-        run(&learn, 2),
+        run(learn, 1),
+        run(learn, 2),
         "learn_parts differs by threads"
     );
     let other_seed = solve(
@@ -296,7 +303,7 @@ fn bad_input_is_refused_with_its_location() {
         Err(SolverError::NoFrames)
     );
     let too_many = SolverParams {
-        clusters: mesh.vertices.len() + 1,
+        clusters: Clusters::Count(mesh.vertices.len() + 1),
         ..small_params()
     };
     assert!(matches!(
@@ -323,7 +330,7 @@ fn a_part_with_nothing_to_explain_never_produces_nan() {
         }
     }
     let params = SolverParams {
-        clusters: 40,
+        clusters: Clusters::Count(40),
         ..small_params()
     };
     let out = solve(&mesh, &frames, &params, &mut Silent).unwrap();
@@ -383,11 +390,14 @@ fn a_fast_moving_bar_is_tracked_from_registered_starts() {
         .collect();
     let error = |registered_start: bool| {
         let params = SolverParams {
-            clusters: 1,
-            registered_start,
+            clusters: Clusters::Count(1),
             ..small_params()
         };
-        let out = solve(&mesh, &frames, &params, &mut Silent).unwrap();
+        let stages = Stages {
+            registered_start,
+            ..Stages::of(&params, mesh.vertices.len())
+        };
+        let out = solve_stages(&mesh, &frames, &params, stages, &mut Silent).unwrap();
         let last = out.frames.last().unwrap();
         let shift = Vec3::new(0.0, 0.0, at(7));
         (0..mesh.vertices.len())
@@ -409,20 +419,26 @@ fn active_parts(out: &SolverOutput) -> usize {
         .count()
 }
 
-/// The hinged bar solved with `params` (no online moves) without and with the history
-/// refit, as `(plain, refit)`; the refit segments it (ARI > 0.9) with an event `kind`.
+/// The hinged bar solved with `params` (no online moves) and `initial_parts`, without
+/// and with the history refit, as `(plain, refit)`; the refit segments it (ARI > 0.9)
+/// with an event `kind`.
 fn hinged_bar_history(
     params: SolverParams,
+    initial_parts: usize,
     kind: fn(&PartEventKind) -> bool,
 ) -> (SolverOutput, SolverOutput) {
     let (mesh, frames, labels) = hinged_bar(30, 0.03, 4);
-    let run = |history_refit: bool| {
-        let params = SolverParams {
-            split_ratio: 0.0,
-            history_refit,
-            ..params.clone()
+    let params = SolverParams {
+        split_ratio: 0.0,
+        ..params
+    };
+    let run = |history: bool| {
+        let stages = Stages {
+            initial_parts,
+            history,
+            ..Stages::of(&params, mesh.vertices.len())
         };
-        solve(&mesh, &frames, &params, &mut Silent).unwrap()
+        solve_stages(&mesh, &frames, &params, stages, &mut Silent).unwrap()
     };
     let (plain, refit) = (run(false), run(true));
     let ari = crate::metrics::adjusted_rand_index(&refit.labels(), &labels);
@@ -441,10 +457,11 @@ fn the_history_refit_absorbs_a_part_that_another_carries() {
     // carry each other's vertices equally well. The refinement over the history gives one
     // of them up (a merge event); without it all three stay.
     let params = SolverParams {
-        clusters: 3,
+        clusters: Clusters::Count(3),
         ..small_params()
     };
-    let (plain, refit) = hinged_bar_history(params, |k| matches!(k, PartEventKind::Merged { .. }));
+    let (plain, refit) =
+        hinged_bar_history(params, 3, |k| matches!(k, PartEventKind::Merged { .. }));
     assert_eq!(active_parts(&plain), 3);
     assert_eq!(active_parts(&refit), 2);
 }
@@ -453,11 +470,9 @@ fn the_history_refit_absorbs_a_part_that_another_carries() {
 fn the_history_refit_splits_a_part_that_moved_in_two() {
     // One part in use and a free slot; no online moves: only the refinement over the
     // whole history can find the hinge.
-    let params = SolverParams {
-        initial_parts: 1,
-        ..small_params()
-    };
-    let (plain, refit) = hinged_bar_history(params, |k| matches!(k, PartEventKind::Split { .. }));
+    let (plain, refit) = hinged_bar_history(small_params(), 1, |k| {
+        matches!(k, PartEventKind::Split { .. })
+    });
     assert_eq!(active_parts(&plain), 1);
     assert_eq!(active_parts(&refit), 2);
     // The frames are judged again under the two motions, not under the one they left the
@@ -496,7 +511,7 @@ fn the_history_refit_splits_a_part_that_moved_in_two() {
 fn restarts_keep_the_solve_that_fits_best_and_smoothest() {
     let (mesh, frames, _) = hinged_bar(8, 0.08, 2);
     let params = SolverParams {
-        clusters: 4,
+        clusters: Clusters::Count(4),
         seed: 5,
         restarts: 3,
         ..small_params()

@@ -1,6 +1,5 @@
 //! `/v1/jobs`: submission, status, cancellation, progress events and results.
 
-use std::borrow::Cow;
 use std::collections::VecDeque;
 use std::convert::Infallible;
 use std::time::Duration;
@@ -23,7 +22,7 @@ use crate::service::auth::Owner;
 use crate::service::config::JobLimits;
 use crate::service::db::{decode_f32, decode_points, decode_vertex_ids, now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, Problem};
-use crate::solver::{AUTO_CLUSTERS, SolverError, SolverParams, expand_auto_clusters};
+use crate::solver::{AUTO_CLUSTERS, Clusters, SolverError, SolverParams};
 
 /// Where a job is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -72,158 +71,6 @@ impl JobStatus {
     }
 }
 
-/// The solver parameters (documentation of [`SolverParams`]; every field optional on input,
-/// every field present on output).
-#[allow(dead_code)]
-#[derive(Debug, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct ParamsDoc {
-    /// Parts K (default 10), or `"auto"`: `learn_parts` (with `registered_start`,
-    /// `history_refit` and `coverage_refit`) with an upper bound of 24 parts
-    /// (or the server's `max_clusters`, or the vertex count, if lower) and 6 in use at the
-    /// start (`initial_parts`); the job's `params` show what it became, the result marks
-    /// the parts learnt as active.
-    clusters: Option<ClustersDoc>,
-    /// Sliding window W in processed frames (default 2).
-    #[schema(minimum = 1)]
-    window: Option<usize>,
-    /// Process every n-th frame (default 1).
-    #[schema(minimum = 1)]
-    frame_step: Option<usize>,
-    /// Pairs kept per observation (default 10, at most 64).
-    #[schema(minimum = 1, maximum = 64)]
-    neighbors: Option<usize>,
-    /// Pairs fetched per observation (default 20, between `neighbors` and 256).
-    #[schema(minimum = 1, maximum = 256)]
-    fetch: Option<usize>,
-    /// EM iterations per frame, at most (default 50).
-    #[schema(minimum = 1)]
-    max_iterations: Option<usize>,
-    /// Relative log-likelihood change that ends a frame's EM (default 1e-4).
-    #[schema(minimum = 0)]
-    tolerance: Option<f64>,
-    /// Seed of every random choice (default 0).
-    seed: Option<u64>,
-    /// One σ shared by all parts (default true).
-    shared_variance: Option<bool>,
-    /// Starting outlier rate α, in (0, 1) (default 0.1).
-    #[schema(exclusive_minimum = 0, exclusive_maximum = 1)]
-    outlier_rate: Option<f64>,
-    /// σ floor on frame entry, fraction of the diagonal (default 0.05).
-    #[schema(exclusive_minimum = 0, exclusive_maximum = 1)]
-    sigma_reset: Option<f64>,
-    /// Floor of σ, fraction of the diagonal (default 1e-4, at most `sigma_reset`).
-    #[schema(exclusive_minimum = 0, exclusive_maximum = 1)]
-    sigma_floor: Option<f64>,
-    /// β below which a pair is not indexed (default 1e-3).
-    #[schema(minimum = 0, exclusive_maximum = 1)]
-    beta_threshold: Option<f64>,
-    /// Starving-part ratio (default 0.25; 0 disables it).
-    #[schema(minimum = 0, maximum = 1)]
-    starving_ratio: Option<f64>,
-    /// Covariance ridge, fraction of the diagonal (default 1e-3).
-    #[schema(exclusive_minimum = 0, exclusive_maximum = 1)]
-    covariance_ridge: Option<f64>,
-    /// σ annealing factor per iteration on frame entry (default 0.7; 0 disables it).
-    sigma_annealing: Option<f64>,
-    /// Constant-velocity start of each frame (default false).
-    motion_prediction: Option<bool>,
-    /// `kd_tree` (default) or `dense`.
-    #[schema(pattern = "^(kd_tree|dense)$")]
-    search: Option<String>,
-    /// Weight of the per-vertex motion evidence (default 3; 0 disables it).
-    #[schema(minimum = 0)]
-    motion_evidence: Option<f64>,
-    /// Distance scale of the motion evidence, fraction of the diagonal (default 0.05).
-    #[schema(exclusive_minimum = 0, maximum = 1)]
-    evidence_scale: Option<f64>,
-    /// Weight of the surface smoothness (Potts) term on β (default 0: off).
-    #[schema(minimum = 0)]
-    smoothness: Option<f64>,
-    /// Split and merge moves: a part whose RMS residual over the window exceeds this
-    /// multiple of the median part's, or that leaves a region the frame no longer sees
-    /// while outlier observations appear, is split into a free slot (default 3; 0: off).
-    #[schema(minimum = 0)]
-    split_ratio: Option<f64>,
-    /// Parts whose motions never carried a region further apart than this fraction of the
-    /// diagonal may merge to free a slot for a split (default 0.05).
-    #[schema(minimum = 0)]
-    merge_distance: Option<f64>,
-    /// Weight of the spatial Gaussians in the segmentation (default 1: the paper's model).
-    #[schema(exclusive_minimum = 0)]
-    spatial_weight: Option<f64>,
-    /// Weight of the prior on each part's motion towards the previous frame's (default 0: off).
-    #[schema(minimum = 0)]
-    motion_prior: Option<f64>,
-    /// Vertex prior by surface area (a third of each vertex's triangles) instead of 1/|V|
-    /// (default false: the paper's model).
-    area_prior: Option<bool>,
-    /// Learn the number of parts, `clusters` being an upper bound (default false): parts
-    /// whose motions agree within the noise merge, during the sequence and over its whole
-    /// history at the end, and with `history_refit` a part that the parts touching it
-    /// carry within the noise is dissolved into them; the result's active parts are the
-    /// ones learnt. Measured with `"clusters": "auto"` (seeds 1–3): the cylinder (3 parts)
-    /// finds its count, the robot arm (5) ends with 6, 6, 5 and the dancer (13) with 13,
-    /// 13, 14; without `history_refit` the dancer ends with 14 to 19.
-    learn_parts: Option<bool>,
-    /// Parts in use at the start (default 0: all `clusters`; 6 with `"clusters": "auto"`);
-    /// the other slots are free for the split and birth moves. At most `clusters`.
-    #[schema(minimum = 0)]
-    initial_parts: Option<usize>,
-    /// After the last frame, re-estimate every part's motion over the whole history from
-    /// its own vertices, merge parts another part's motion carries within the noise,
-    /// split parts that two motions explain, move vertices to the part whose motion
-    /// carries them clearly better, give those no motion tells apart to the part that
-    /// reaches them along the surface, and the pieces of a part that the surface cuts off
-    /// from its largest to the touching part that carries them best (default false; true
-    /// with `"clusters": "auto"`). Of a frame's motions that the data cannot tell apart it
-    /// keeps the one nearest to the motion before, carried on. Merges and the dissolving
-    /// of parts too small to fit may leave fewer than `clusters` parts in use.
-    history_refit: Option<bool>,
-    /// With `history_refit`: each refit of a part's motion also starts from the motions of
-    /// the parts that touch it along the surface, and a motion is judged by its vertices'
-    /// cost plus the observations it leaves unexplained (default false; true with
-    /// `"clusters": "auto"`).
-    coverage_refit: Option<bool>,
-    /// Register each part's start on a new frame's points when it is off them, for fast
-    /// motion (default false; true with `"clusters": "auto"`).
-    registered_start: Option<bool>,
-    /// Whole solves run, each from its own seed (the first from `seed`), of which the one
-    /// with the least mean rms plus roughness (how far the deformed mesh's vertices are
-    /// from where keeping their velocity would put them) is kept; the result's `restarts`
-    /// lists them (default 1). The job's progress counts the frames of every solve.
-    #[schema(minimum = 1, maximum = 8)]
-    restarts: Option<usize>,
-    /// The observation model: the longest edge of the mesh the mixture is made of, as a
-    /// fraction of the reference's bounding-box diagonal. Longer triangles are cut in two
-    /// at their longest edge's middle until none is longer, and the new points, each a
-    /// fixed mix of its triangle's vertices, join the mixture: a point sampled anywhere on
-    /// the surface then finds it within about the noise. The results are the original
-    /// vertices'. 0 keeps the paper's model (every point a noisy copy of a vertex), for
-    /// points taken at the vertices themselves (default 0.025).
-    #[schema(minimum = 0, maximum = 1)]
-    surface_spacing: Option<f64>,
-}
-
-/// `clusters`: a count, or `"auto"`.
-#[allow(dead_code)]
-#[derive(Debug, Deserialize, ToSchema)]
-#[serde(untagged)]
-enum ClustersDoc {
-    /// K parts (at least 1).
-    Count(usize),
-    /// Learn the number of parts.
-    Auto(AutoDoc),
-}
-
-/// The word `auto`.
-#[allow(dead_code)]
-#[derive(Debug, Deserialize, ToSchema)]
-enum AutoDoc {
-    #[serde(rename = "auto")]
-    Auto,
-}
-
 /// A job submission.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -234,7 +81,6 @@ pub struct JobRequest {
     pub sequence_id: String,
     /// Solver parameters; each missing one takes the solver's default.
     #[serde(default)]
-    #[schema(value_type = Option<ParamsDoc>)]
     pub params: Option<SolverParams>,
 }
 
@@ -282,7 +128,6 @@ pub struct JobDoc {
     /// Frames of the sequence the job uses (those it had at submission).
     pub frame_count: usize,
     /// Solver parameters, defaults filled in.
-    #[schema(value_type = ParamsDoc)]
     pub params: SolverParams,
     /// Progress of the current (or last) run.
     pub progress: ProgressDoc,
@@ -400,37 +245,39 @@ fn idempotency_key(headers: &HeaderMap) -> ApiResult<Option<String>> {
 const QUEUE_FULL_RETRY_SECONDS: u32 = 10;
 
 /// Requires the body and its `params` to be JSON objects (serde would otherwise take an
-/// array positionally: `["mesh", "sequence"]`, `"params": [3]`), and rewrites
-/// `"clusters": "auto"` as `learn_parts` from `auto_bound` parts. Returns the body to
-/// deserialise and whether it asked for `"auto"`.
-fn check_job_shape(body: &[u8], auto_bound: usize) -> ApiResult<(Cow<'_, [u8]>, bool)> {
-    let mut value: serde_json::Value = serde_json::from_slice(body)
+/// array positionally: `["mesh", "sequence"]`, `"params": [3]`).
+fn check_job_shape(body: &[u8]) -> ApiResult<()> {
+    let value: serde_json::Value = serde_json::from_slice(body)
         .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
-    let Some(object) = value.as_object_mut() else {
+    let Some(object) = value.as_object() else {
         return Err(ApiError::invalid("body", "must be a JSON object"));
     };
-    let auto = match object.get_mut("params") {
-        None | Some(serde_json::Value::Null) => false,
-        Some(params @ serde_json::Value::Object(_)) => expand_auto_clusters(params, auto_bound)
-            .map_err(|e| match e {
-                SolverError::InvalidParameter { field, message } => {
-                    ApiError::invalid(format!("params.{field}"), message)
-                }
-                other => ApiError::invalid("params", other.to_string()),
-            })?,
-        Some(_) => return Err(ApiError::invalid("params", "must be a JSON object")),
-    };
-    if !auto {
-        return Ok((Cow::Borrowed(body), false));
+    match object.get("params") {
+        None | Some(serde_json::Value::Null | serde_json::Value::Object(_)) => Ok(()),
+        Some(_) => Err(ApiError::invalid("params", "must be a JSON object")),
     }
-    let body = serde_json::to_vec(&value).expect("a JSON value serialises");
-    Ok((Cow::Owned(body), true))
 }
 
 /// Refuses parameters over the configured caps (before the solver's own validation).
 fn check_param_caps(p: &SolverParams, caps: &JobLimits) -> ApiResult<()> {
+    if p.clusters == Clusters::Auto && AUTO_CLUSTERS > caps.max_clusters {
+        return Err(ApiError::over_limit(
+            "params.clusters",
+            "max_clusters",
+            caps.max_clusters,
+            format!(
+                "\"auto\" learns up to {AUTO_CLUSTERS} parts, over this server's limit of {}: \
+                 give a count",
+                caps.max_clusters
+            ),
+        ));
+    }
+    let count = match p.clusters {
+        Clusters::Count(k) => k,
+        Clusters::Auto => 0,
+    };
     let checks = [
-        ("clusters", "max_clusters", p.clusters, caps.max_clusters),
+        ("clusters", "max_clusters", count, caps.max_clusters),
         (
             "max_iterations",
             "max_iterations",
@@ -490,12 +337,9 @@ pub async fn create_job(
     let (head, body) = read_body(&state, BodyRoute::Job, request).await?;
     let headers = head.headers;
     super::check_json_syntax(&body)?;
-    let (body, auto_clusters) = check_job_shape(
-        &body,
-        state.config.job_limits.max_clusters.min(AUTO_CLUSTERS),
-    )?;
+    check_job_shape(&body)?;
     let request: JobRequest = json_body(&headers, &body)?;
-    let mut solver_params = request.params.clone().unwrap_or_default();
+    let solver_params = request.params.clone().unwrap_or_default();
     let key = idempotency_key(&headers)?;
     check_param_caps(&solver_params, &state.config.job_limits)?;
     let mesh = find_mesh(&state, owner.as_str(), &request.mesh_id)
@@ -516,11 +360,6 @@ pub async fn create_job(
             "sequence_id",
             format!("sequence `{}` has no frames yet", sequence.id),
         ));
-    }
-    if auto_clusters {
-        // An upper bound above the vertex count means every vertex.
-        solver_params.clusters = solver_params.clusters.min(mesh.vertex_count.max(1));
-        solver_params.initial_parts = solver_params.initial_parts.min(solver_params.clusters);
     }
     if let Err(SolverError::InvalidParameter { field, message }) =
         solver_params.validate(mesh.vertex_count)
