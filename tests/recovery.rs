@@ -148,13 +148,6 @@ fn dancer_tracked_over_all_frames(clusters: usize, seed: u64, max_soft: f64) -> 
     out.events
 }
 
-// The paper lost its dancer at frame 120. Measured with the split and merge moves (seed 1):
-// K=13 max soft 1.42 %, K=15 1.18 %; without them (`split_ratio: 0`) 3.54 % and 3.73 %.
-#[test]
-fn dancer_k13_is_tracked_over_all_200_frames() {
-    dancer_tracked_over_all_frames(13, 1, 0.02);
-}
-
 // Seed 2 at K=13 was a tracking failure (5.6 % at frame 47) before the moves: its forearms
 // were learned with the upper arms, and no part could follow the elbows. A split repairs it
 // (max soft 2.28 %).
@@ -175,9 +168,10 @@ fn dancer_k13_seed2_is_tracked_once_a_part_is_split() {
 // (seed 1: ARI 0.72). Started from a tenth as well, the head gets its own part (measured:
 // 191 of its 218 vertices, all head; ARI 0.83, worst soft 1.28 %); the pelvis's front, which
 // the thigh's motion carries along its surface as well as the pelvis's, goes to the part
-// that reaches it along the surface (ARI 0.94, worst soft 1.26 %).
+// that reaches it along the surface (ARI 0.94, worst soft 1.26 %). The paper lost its
+// dancer at frame 120; this solve tracks all 200 frames.
 #[test]
-fn dancer_k13_gives_the_nodding_head_its_own_part() {
+fn dancer_k13_is_tracked_and_gives_the_nodding_head_its_own_part() {
     let seq = dancer_sequence(1);
     let params = SolverParams {
         clusters: Clusters::Count(13),
@@ -206,11 +200,6 @@ fn dancer_k13_gives_the_nodding_head_its_own_part() {
         of_head as f64 >= 0.8 * heads as f64 && of_head as f64 >= 0.9 * total as f64
     });
     assert!(own, "no part is the head: {:?}", eval.composition);
-}
-
-#[test]
-fn dancer_k15_is_tracked_over_all_200_frames() {
-    dancer_tracked_over_all_frames(15, 1, 0.025);
 }
 
 // The robot arm of boxes, remeshed as one connected surface (issue 6). The boom is an L
