@@ -91,16 +91,12 @@ impl<'de> Deserialize<'de> for Clusters {
             }
             fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Clusters, E> {
                 if v == "auto" {
-                    return Ok(Clusters::Auto);
+                    Ok(Clusters::Auto)
+                } else {
+                    Err(E::custom(format!(
+                        "expected a number of parts or \"auto\", got \"{v}\""
+                    )))
                 }
-                // From the command line (`--param clusters=3`) a count arrives as text.
-                v.parse::<u64>()
-                    .map_err(|_| {
-                        E::custom(format!(
-                            "expected a number of parts or \"auto\", got \"{v}\""
-                        ))
-                    })
-                    .and_then(|v| self.visit_u64(v))
             }
         }
         d.deserialize_any(Visitor)
@@ -115,7 +111,7 @@ impl utoipa::PartialSchema for Clusters {
                 ObjectBuilder::new()
                     .schema_type(Type::Integer)
                     .minimum(Some(1))
-                    .description(Some("K parts throughout")),
+                    .description(Some("K parts from the start")),
             )
             .item(
                 ObjectBuilder::new()
@@ -559,7 +555,6 @@ mod tests {
         for (json, clusters) in [
             (serde_json::json!(7), Clusters::Count(7)),
             (serde_json::json!("auto"), Clusters::Auto),
-            (serde_json::json!("7"), Clusters::Count(7)),
         ] {
             let p: SolverParams =
                 serde_json::from_value(serde_json::json!({ "clusters": json })).unwrap();
@@ -575,6 +570,7 @@ mod tests {
         assert_eq!(back["clusters"], 4);
         for bad in [
             serde_json::json!("many"),
+            serde_json::json!("7"),
             serde_json::json!(-1),
             serde_json::json!(2.5),
             serde_json::json!(null),
