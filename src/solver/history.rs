@@ -2152,15 +2152,7 @@ mod tests {
             .collect()
     }
 
-    /// The stages of `params` with the passes over the history.
-    fn history_stages(params: &SolverParams) -> Stages {
-        Stages {
-            history: true,
-            ..Stages::of(params, usize::MAX)
-        }
-    }
-
-    /// One part, refitted over the history with the coverage.
+    /// One part (every solve's stages refit it over the history, with the coverage).
     fn one_part_covered() -> SolverParams {
         SolverParams {
             clusters: Clusters::Count(1),
@@ -2240,7 +2232,13 @@ mod tests {
             .collect::<Vec<_>>();
         let frames = observed_at_vertices(&x, &truth);
         let params = one_part_covered();
-        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
+        let prob = Problem::new(
+            &x,
+            &triangles,
+            &frames,
+            &params,
+            Stages::of(&params, x.len()),
+        );
         let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let limit = 0.01 * prob.diag;
         let scene = HistoryScene::new(&prob, &[0, 1, 2, 3], 2.5 * limit);
@@ -2289,7 +2287,13 @@ mod tests {
             2
         ];
         let params = SolverParams::default();
-        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
+        let prob = Problem::new(
+            &x,
+            &triangles,
+            &frames,
+            &params,
+            Stages::of(&params, x.len()),
+        );
         let sample: Vec<usize> = (0..x.len()).collect();
         let along = |step: Real, jump: Vec3| -> Vec<RigidTransform> {
             (0..5)
@@ -2343,7 +2347,13 @@ mod tests {
         let jumped: Vec<RigidTransform> = (0..5).map(at).collect();
         for (observed, expected) in [(&truth, truth[2]), (&jumped, at(2))] {
             let frames = observed_at_vertices(&x, observed);
-            let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
+            let prob = Problem::new(
+                &x,
+                &triangles,
+                &frames,
+                &params,
+                Stages::of(&params, x.len()),
+            );
             let limit = 0.01 * prob.diag;
             let scene = HistoryScene::new(&prob, &[0, 1, 2, 3, 4], 2.5 * limit);
             let mut current: Vec<Vec<RigidTransform>> = (0..5).map(|f| vec![at(f)]).collect();
@@ -2577,7 +2587,13 @@ mod tests {
             clusters: Clusters::Count(2),
             ..one_part_covered()
         };
-        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
+        let prob = Problem::new(
+            &x,
+            &triangles,
+            &frames,
+            &params,
+            Stages::of(&params, x.len()),
+        );
         let limit = 0.01 * prob.diag;
         let scene = HistoryScene::new(&prob, &(0..8).collect::<Vec<_>>(), 2.5 * limit);
         let mut labels = truth.clone();
@@ -2630,7 +2646,13 @@ mod tests {
             clusters: Clusters::Count(2),
             ..one_part_covered()
         };
-        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
+        let prob = Problem::new(
+            &x,
+            &triangles,
+            &frames,
+            &params,
+            Stages::of(&params, x.len()),
+        );
         let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let limit = 0.01 * prob.diag;
         let indices: Vec<usize> = (0..frames_n).collect();
@@ -2652,7 +2674,13 @@ mod tests {
         // The upper three rings bent about the x axis at the hinge, 10° more each frame,
         // the lower three standing still: no one motion carries both.
         let (rings, motion, frames) = bent_tube(&x, frames_n);
-        let prob = Problem::new(&x, &triangles, &frames, &params, history_stages(&params));
+        let prob = Problem::new(
+            &x,
+            &triangles,
+            &frames,
+            &params,
+            Stages::of(&params, x.len()),
+        );
         let scene = HistoryScene::new(&prob, &indices, 2.5 * limit);
         let mut cache = UnionCache::default();
         assert_eq!(

@@ -53,15 +53,6 @@ impl Clusters {
     }
 }
 
-impl std::fmt::Display for Clusters {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::Count(k) => write!(f, "{k}"),
-            Self::Auto => f.write_str("auto"),
-        }
-    }
-}
-
 impl Serialize for Clusters {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         match self {

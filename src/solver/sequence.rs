@@ -536,13 +536,7 @@ fn frame_start(
         // Without a step no part has moved, and none is registered.
         return last.transforms.clone();
     };
-    registered_start(
-        prob,
-        model,
-        &last.transforms,
-        (&last.transforms, &velocity),
-        index,
-    )
+    registered_start(prob, model, (&last.transforms, &velocity), index)
 }
 
 /// Each part's constant-velocity step `T^t = T^{t-1} (T^{t-2})^{-1} T^{t-1}` from its
@@ -570,18 +564,18 @@ const MIN_START_VERTICES: usize = 8;
 
 /// With [`super::state::Stages::registered_start`]: each active part that moved more than
 /// σ0 in the last step (RMS over its region: its constant-velocity step `velocity` from
-/// `last`, the newest window frame's transforms) and whose `start` is off the frame's
-/// points ([`START_GATE`]) is registered on them by trimmed ICP of its vertices (β's
-/// argmax) from `start` and from `velocity`,
-/// and starts from whichever of the two, or `start` itself, leaves its vertices nearest
-/// to the points in the median (by a fifth, the earlier preferred).
+/// `last`, the newest window frame's transforms, where the frame starts) and whose start
+/// there is off the frame's points ([`START_GATE`]) is registered on them by trimmed ICP
+/// of its vertices (β's argmax) from `last` and from `velocity`, and starts from whichever
+/// of the two, or `last` itself, leaves its vertices nearest to the points in the median
+/// (by a fifth, the earlier preferred).
 fn registered_start(
     prob: &Problem,
     model: &Model,
-    start: &[RigidTransform],
     (last, velocity): (&[RigidTransform], &[RigidTransform]),
     index: usize,
 ) -> Vec<RigidTransform> {
+    let start = last;
     // A part moving less than σ0 per frame is within the EM's reach; when every part is,
     // nothing below is needed (the frame's tree, its spacing, β).
     let moving: Vec<bool> = (0..prob.k)
