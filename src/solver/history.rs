@@ -2152,6 +2152,16 @@ mod tests {
             .collect()
     }
 
+    /// The problem of a solve with `params` (its stages as `solve` resolves them).
+    fn problem<'a>(
+        x: &'a [Vec3],
+        triangles: &[[u32; 3]],
+        frames: &'a [Frame],
+        params: &'a SolverParams,
+    ) -> Problem<'a> {
+        Problem::new(x, triangles, frames, params, Stages::of(params, x.len()))
+    }
+
     /// One part (every solve's stages refit it over the history, with the coverage).
     fn one_part_covered() -> SolverParams {
         SolverParams {
@@ -2232,13 +2242,7 @@ mod tests {
             .collect::<Vec<_>>();
         let frames = observed_at_vertices(&x, &truth);
         let params = one_part_covered();
-        let prob = Problem::new(
-            &x,
-            &triangles,
-            &frames,
-            &params,
-            Stages::of(&params, x.len()),
-        );
+        let prob = problem(&x, &triangles, &frames, &params);
         let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let limit = 0.01 * prob.diag;
         let scene = HistoryScene::new(&prob, &[0, 1, 2, 3], 2.5 * limit);
@@ -2287,13 +2291,7 @@ mod tests {
             2
         ];
         let params = SolverParams::default();
-        let prob = Problem::new(
-            &x,
-            &triangles,
-            &frames,
-            &params,
-            Stages::of(&params, x.len()),
-        );
+        let prob = problem(&x, &triangles, &frames, &params);
         let sample: Vec<usize> = (0..x.len()).collect();
         let along = |step: Real, jump: Vec3| -> Vec<RigidTransform> {
             (0..5)
@@ -2347,13 +2345,7 @@ mod tests {
         let jumped: Vec<RigidTransform> = (0..5).map(at).collect();
         for (observed, expected) in [(&truth, truth[2]), (&jumped, at(2))] {
             let frames = observed_at_vertices(&x, observed);
-            let prob = Problem::new(
-                &x,
-                &triangles,
-                &frames,
-                &params,
-                Stages::of(&params, x.len()),
-            );
+            let prob = problem(&x, &triangles, &frames, &params);
             let limit = 0.01 * prob.diag;
             let scene = HistoryScene::new(&prob, &[0, 1, 2, 3, 4], 2.5 * limit);
             let mut current: Vec<Vec<RigidTransform>> = (0..5).map(|f| vec![at(f)]).collect();
@@ -2587,13 +2579,7 @@ mod tests {
             clusters: Clusters::Count(2),
             ..one_part_covered()
         };
-        let prob = Problem::new(
-            &x,
-            &triangles,
-            &frames,
-            &params,
-            Stages::of(&params, x.len()),
-        );
+        let prob = problem(&x, &triangles, &frames, &params);
         let limit = 0.01 * prob.diag;
         let scene = HistoryScene::new(&prob, &(0..8).collect::<Vec<_>>(), 2.5 * limit);
         let mut labels = truth.clone();
@@ -2646,13 +2632,7 @@ mod tests {
             clusters: Clusters::Count(2),
             ..one_part_covered()
         };
-        let prob = Problem::new(
-            &x,
-            &triangles,
-            &frames,
-            &params,
-            Stages::of(&params, x.len()),
-        );
+        let prob = problem(&x, &triangles, &frames, &params);
         let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
         let limit = 0.01 * prob.diag;
         let indices: Vec<usize> = (0..frames_n).collect();
@@ -2674,13 +2654,7 @@ mod tests {
         // The upper three rings bent about the x axis at the hinge, 10° more each frame,
         // the lower three standing still: no one motion carries both.
         let (rings, motion, frames) = bent_tube(&x, frames_n);
-        let prob = Problem::new(
-            &x,
-            &triangles,
-            &frames,
-            &params,
-            Stages::of(&params, x.len()),
-        );
+        let prob = problem(&x, &triangles, &frames, &params);
         let scene = HistoryScene::new(&prob, &indices, 2.5 * limit);
         let mut cache = UnionCache::default();
         assert_eq!(
