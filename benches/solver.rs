@@ -21,6 +21,8 @@ use std::time::Instant;
 use rigidity::solver::{Clusters, Silent, SolverParams, solve};
 use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
 
+/// Runs per problem and thread count (the best is reported); `RIGIDITY_BENCH_REPEATS`
+/// overrides it.
 const REPEATS: usize = 5;
 const THREADS: [usize; 2] = [1, 2];
 
@@ -77,6 +79,10 @@ fn main() {
         "{:<10} {:>7} {:>8} {:>6} {:>6} {:>7} {:>11} {:>10}",
         "problem", "threads", "vertices", "obs/f", "frames", "iters", "ms/iter", "ms/frame"
     );
+    let repeats = std::env::var("RIGIDITY_BENCH_REPEATS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(REPEATS);
     for case in cases() {
         if !filter.is_empty() && !filter.iter().any(|f| case.name.contains(f.as_str())) {
             continue;
@@ -88,7 +94,7 @@ fn main() {
                 .expect("thread pool");
             let mut best = f64::INFINITY;
             let mut iterations = 0;
-            for _ in 0..REPEATS {
+            for _ in 0..repeats {
                 let start = Instant::now();
                 let out = pool
                     .install(|| {

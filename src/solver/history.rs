@@ -180,7 +180,12 @@ impl<'a> HistoryScene<'a> {
         points
             .iter()
             .map(|o| {
-                tree.nearest_one::<SquaredEuclidean>(&as_array(&back.apply(o)))
+                let at = back.apply(o);
+                // Beyond the clip from the box, the clip: the same as the query's.
+                if shape.box_distance2(&at) >= self.clip2 {
+                    return self.clip2;
+                }
+                tree.nearest_one::<SquaredEuclidean>(&as_array(&at))
                     .distance
                     .min(self.clip2)
             })
@@ -443,6 +448,9 @@ pub(crate) fn refit_parts(
 pub(crate) struct Shape {
     /// `None` for no vertices.
     tree: Option<super::moves::PointTree>,
+    /// The vertices' bounding box, least and greatest corner: a point farther from it than
+    /// the clip needs no query.
+    bounds: (Vec3, Vec3),
 }
 
 impl Shape {
@@ -451,7 +459,17 @@ impl Shape {
             let at: Vec<[Real; 3]> = vertices.iter().map(|&v| as_array(&prob.x[v])).collect();
             super::moves::PointTree::new_from_slice(&at)
         });
-        Self { tree }
+        let inf = Vec3::repeat(Real::INFINITY);
+        let bounds = vertices.iter().fold((inf, -inf), |(lo, hi), &v| {
+            (lo.inf(&prob.x[v]), hi.sup(&prob.x[v]))
+        });
+        Self { tree, bounds }
+    }
+
+    /// The squared distance from `p` to the shape's bounding box: no vertex is nearer.
+    fn box_distance2(&self, p: &Vec3) -> Real {
+        let (lo, hi) = &self.bounds;
+        (lo - p).sup(&(p - hi)).sup(&Vec3::zeros()).norm_squared()
     }
 
     /// The shapes of every part's `members`.

@@ -618,7 +618,11 @@ pub(crate) fn best_fit(
 ) -> Option<RigidTransform> {
     let tolerance = 1e-9 * prob.diag;
     let mut best: Option<(RigidTransform, Real)> = None;
-    for s in starts {
+    for (i, s) in starts.iter().enumerate() {
+        // A start the same as an earlier one would end the same, and lose to it.
+        if starts[..i].contains(s) {
+            continue;
+        }
         if let Some((t, d)) = trimmed_icp(prob, vertices, points, *s, iterations) {
             if best.is_none_or(|(_, b)| d + tolerance < 0.8 * b) {
                 best = Some((t, d));
@@ -668,8 +672,10 @@ pub(crate) fn refit_history<'h>(
     }
 }
 
-/// A k-d tree over points.
-pub(crate) type PointTree = ImmutableKdTree<Real, u32, 3, 32>;
+/// A k-d tree over points. Leaves of 16: its nearest-one queries (the ICP, the history
+/// passes) scan half the points of the default 32, for the same answers; the dancer bench
+/// ran about a fifth faster.
+pub(crate) type PointTree = ImmutableKdTree<Real, u32, 3, 16>;
 
 /// Points to register onto, with their k-d tree.
 pub(crate) struct Targets<'a> {
