@@ -2245,6 +2245,51 @@ mod tests {
     }
 
     #[test]
+    fn observation_distances_are_the_clipped_distances_to_the_moved_shape() {
+        // The tube's lower rings as a shape, moved; the observations are the whole tube
+        // moved otherwise, so that some lie within the clip of the shape's box and some
+        // far beyond it (where no query is made).
+        let (x, triangles) = tube();
+        let moved = RigidTransform {
+            rotation: UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vec3::new(1.0, 2.0, 0.5)),
+                0.7,
+            ),
+            translation: Vec3::new(0.3, -0.2, 0.4),
+        };
+        let seen = RigidTransform {
+            rotation: UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vec3::y()), 0.4),
+            translation: Vec3::new(0.1, 0.0, 0.2),
+        };
+        let frames = observed_at_vertices(&x, &[seen]);
+        let params = one_part_covered();
+        let prob = problem(&x, &triangles, &frames, &params);
+        let clip = 0.4;
+        let scene = HistoryScene::new(&prob, &[0], clip);
+        let lower: Vec<usize> = (0..54).collect();
+        let shape = Shape::new(&prob, &lower);
+        let got = scene.observation_distances(&shape, 0, &moved);
+        let mut clipped = 0;
+        for (o, d) in frames[0].points.iter().zip(&got) {
+            let want = lower
+                .iter()
+                .map(|&v| (moved.apply(&x[v]) - o).norm_squared())
+                .fold(Real::INFINITY, Real::min)
+                .min(clip * clip);
+            assert!((d - want).abs() < 1e-12, "{o:?}: {d} against {want}");
+            clipped += usize::from(want == clip * clip);
+        }
+        assert!(clipped > 0 && clipped < got.len(), "{clipped} clipped");
+        let none = Shape::new(&prob, &[]);
+        assert!(
+            scene
+                .observation_distances(&none, 0, &moved)
+                .iter()
+                .all(|d| *d == clip * clip)
+        );
+    }
+
+    #[test]
     fn a_refit_the_data_cannot_tell_from_a_spin_follows_the_frames_before() {
         // The tube stands still, then moves by 0.5 along x in the last frame, observed at
         // its vertices. Its motion as found had it turned by 20° about its own axis in frame
