@@ -100,6 +100,15 @@ impl Aabb {
         (self.min + self.max) * 0.5
     }
 
+    /// The squared distance from `p` to the box (0 inside it): no point in the box is
+    /// nearer to `p`.
+    pub fn distance2(&self, p: &Vec3) -> Real {
+        (self.min - p)
+            .sup(&(p - self.max))
+            .sup(&Vec3::zeros())
+            .norm_squared()
+    }
+
     /// The box grown by `margin` on every side.
     pub fn expanded(&self, margin: Real) -> Self {
         Self {

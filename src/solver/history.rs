@@ -33,7 +33,7 @@ use rayon::prelude::*;
 
 use super::moves::{HISTORY_SPAN, TINY_PART, Targets, as_array, best_fit, divide};
 use super::state::{Model, Problem, weld};
-use crate::geometry::{Real, RigidTransform, Vec3};
+use crate::geometry::{Aabb, Real, RigidTransform, Vec3};
 
 /// The fractions of a part's vertices, nearest to its worst-fitted vertex (by the summed
 /// distance over the sequence), that start the second motion, one search each. A third
@@ -182,7 +182,7 @@ impl<'a> HistoryScene<'a> {
             .map(|o| {
                 let at = back.apply(o);
                 // Beyond the clip from the box, the clip: the same as the query's.
-                if shape.box_distance2(&at) >= self.clip2 {
+                if shape.bounds.distance2(&at) >= self.clip2 {
                     return self.clip2;
                 }
                 tree.nearest_one::<SquaredEuclidean>(&as_array(&at))
@@ -448,9 +448,8 @@ pub(crate) fn refit_parts(
 pub(crate) struct Shape {
     /// `None` for no vertices.
     tree: Option<super::moves::PointTree>,
-    /// The vertices' bounding box, least and greatest corner: a point farther from it than
-    /// the clip needs no query.
-    bounds: (Vec3, Vec3),
+    /// The vertices' bounding box: a point farther from it than the clip needs no query.
+    bounds: Aabb,
 }
 
 impl Shape {
@@ -459,17 +458,10 @@ impl Shape {
             let at: Vec<[Real; 3]> = vertices.iter().map(|&v| as_array(&prob.x[v])).collect();
             super::moves::PointTree::new_from_slice(&at)
         });
-        let inf = Vec3::repeat(Real::INFINITY);
-        let bounds = vertices.iter().fold((inf, -inf), |(lo, hi), &v| {
-            (lo.inf(&prob.x[v]), hi.sup(&prob.x[v]))
-        });
+        let bounds = vertices
+            .iter()
+            .fold(Aabb::empty(), |b, &v| b.including(&prob.x[v]));
         Self { tree, bounds }
-    }
-
-    /// The squared distance from `p` to the shape's bounding box: no vertex is nearer.
-    fn box_distance2(&self, p: &Vec3) -> Real {
-        let (lo, hi) = &self.bounds;
-        (lo - p).sup(&(p - hi)).sup(&Vec3::zeros()).norm_squared()
     }
 
     /// The shapes of every part's `members`.
