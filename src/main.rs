@@ -10,6 +10,8 @@
 //! rigidity synth gltf --model Fox.glb --animation Run --out fox/
 //! rigidity bench accuracy --quick
 //! rigidity serve --bind 127.0.0.1:8080 --database rigidity.sqlite3
+//! rigidity migrate --database postgres://rigidity@db/rigidity
+//! rigidity serve --role worker --database postgres://rigidity@db/rigidity
 //! ```
 
 mod cli;
@@ -47,6 +49,8 @@ enum Command {
     Bench(cli::bench::BenchArgs),
     /// Run the HTTP service (also what plain `rigidity` does).
     Serve(rigidity::service::ServeArgs),
+    /// Apply the store's migrations and exit (`serve` also applies them at start).
+    Migrate(rigidity::service::MigrateArgs),
     /// Print every solver parameter with its default (JSON: the service's `params`).
     Params,
 }
@@ -80,6 +84,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Eval(a)) => cli::eval::run(&a),
         Some(Command::Bench(a)) => cli::bench::run(&a),
         Some(Command::Serve(a)) => rigidity::service::serve_blocking(a),
+        Some(Command::Migrate(a)) => rigidity::service::migrate_blocking(&a),
         Some(Command::Params) => cli::params::print_defaults(),
         None => rigidity::service::serve_blocking(rigidity::service::ServeArgs::from_env()),
     }

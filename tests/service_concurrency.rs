@@ -34,7 +34,7 @@ async fn twenty_jobs_on_two_workers_each_run_once() {
         assert_eq!(job["status"], "succeeded", "{job}");
         assert_eq!(job["attempts"], 1, "{job}");
     }
-    let runs = solver_runs_per_job(&s.db_path).await;
+    let runs = solver_runs_per_job(&s.database).await;
     assert_eq!(runs.len(), 20, "{runs:?}");
     assert!(
         runs.iter().all(|(_, n)| *n == 1),

@@ -1,6 +1,7 @@
 //! Hardening of the service (issue 5): API keys and ownership, the queue cap per key, the
 //! wall-clock limit of a job, and a locked or full database answered 503 with
-//! `Retry-After` without losing or half-writing anything.
+//! `Retry-After` without losing or half-writing anything. Every test runs on both engines
+//! (`RIGIDITY_TEST_DATABASE`) but the full store, which caps a SQLite file's pages.
 
 mod common;
 
@@ -9,6 +10,7 @@ use std::time::Duration;
 use common::*;
 use reqwest::Client;
 use rigidity::io::skinned::write_mesh_glb;
+use rigidity::service::db::Database;
 use serde_json::{Value, json};
 
 const LONG: Duration = Duration::from_secs(60);
@@ -157,18 +159,24 @@ async fn openapi_can_be_protected_and_metrics_stay_open_by_default() {
     s.shutdown().await;
 }
 
-/// Distinct owners of meshes, sequences, jobs and uploads, read from the file.
+/// Distinct owners of meshes, sequences, jobs and uploads, read from the store.
 async fn read_owners(s: &TestServer) -> Vec<String> {
-    let pool = read_pool(s).await;
-    let owners: Vec<String> = sqlx::query_scalar(
-        "SELECT owner FROM meshes UNION SELECT owner FROM sequences \
-         UNION SELECT owner FROM jobs UNION SELECT owner FROM uploads",
-    )
-    .fetch_all(&pool)
-    .await
-    .unwrap();
-    pool.close().await;
-    owners
+    let sql = "SELECT owner FROM meshes UNION SELECT owner FROM sequences \
+               UNION SELECT owner FROM jobs UNION SELECT owner FROM uploads";
+    match &s.database {
+        Database::Sqlite(_) => {
+            let pool = read_pool(s).await;
+            let owners = sqlx::query_scalar(sql).fetch_all(&pool).await.unwrap();
+            pool.close().await;
+            owners
+        }
+        Database::Postgres(url) => {
+            let pool = sqlx::PgPool::connect(url).await.unwrap();
+            let owners = sqlx::query_scalar(sql).fetch_all(&pool).await.unwrap();
+            pool.close().await;
+            owners
+        }
+    }
 }
 
 async fn read_pool(s: &TestServer) -> sqlx::SqlitePool {
@@ -249,18 +257,51 @@ async fn queue_cap_per_key_and_wall_clock_limit() {
     s.shutdown().await;
 }
 
-/// Holds SQLite's write lock from a second connection, as another process would.
-async fn lock_database(s: &TestServer) -> sqlx::pool::PoolConnection<sqlx::Sqlite> {
-    use sqlx::sqlite::SqliteConnectOptions;
-    let pool = sqlx::SqlitePool::connect_with(SqliteConnectOptions::new().filename(&s.db_path))
-        .await
-        .unwrap();
-    let mut conn = pool.acquire().await.unwrap();
-    sqlx::query("BEGIN EXCLUSIVE")
-        .execute(&mut *conn)
-        .await
-        .unwrap();
-    conn
+/// A lock on the store held from a second connection, as another process would: SQLite's
+/// write lock, or on PostgreSQL an `EXCLUSIVE` lock on `uploads` (every upload writes it;
+/// plain reads go on).
+enum Lock {
+    Sqlite(sqlx::pool::PoolConnection<sqlx::Sqlite>),
+    Postgres(sqlx::pool::PoolConnection<sqlx::Postgres>),
+}
+
+async fn lock_database(s: &TestServer) -> Lock {
+    match &s.database {
+        Database::Sqlite(path) => {
+            use sqlx::sqlite::SqliteConnectOptions;
+            let pool = sqlx::SqlitePool::connect_with(SqliteConnectOptions::new().filename(path))
+                .await
+                .unwrap();
+            let mut conn = pool.acquire().await.unwrap();
+            sqlx::query("BEGIN EXCLUSIVE")
+                .execute(&mut *conn)
+                .await
+                .unwrap();
+            Lock::Sqlite(conn)
+        }
+        Database::Postgres(url) => {
+            let pool = sqlx::PgPool::connect(url).await.unwrap();
+            let mut conn = pool.acquire().await.unwrap();
+            sqlx::raw_sql("BEGIN; LOCK TABLE uploads IN EXCLUSIVE MODE")
+                .execute(&mut *conn)
+                .await
+                .unwrap();
+            Lock::Postgres(conn)
+        }
+    }
+}
+
+impl Lock {
+    async fn release(self) {
+        match self {
+            Lock::Sqlite(mut c) => {
+                sqlx::query("ROLLBACK").execute(&mut *c).await.unwrap();
+            }
+            Lock::Postgres(mut c) => {
+                sqlx::query("ROLLBACK").execute(&mut *c).await.unwrap();
+            }
+        }
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -272,7 +313,7 @@ async fn locked_database_answers_503_then_recovers() {
     let before = s.get_json(&format!("/v1/meshes/{first}")).await;
     let glb = write_mesh_glb(&data.mesh);
 
-    let mut lock = lock_database(&s).await;
+    let lock = lock_database(&s).await;
     let r = s.post("/v1/meshes", "model/gltf-binary", glb.clone()).await;
     assert!(r.headers().contains_key("retry-after"), "{:?}", r.headers());
     let p = assert_problem(r, 503).await;
@@ -285,11 +326,10 @@ async fn locked_database_answers_503_then_recovers() {
         )
         .await;
     assert_problem(r, 503).await;
-    // Reads go on while the lock is held (WAL).
+    // Reads go on while the lock is held (WAL; PostgreSQL's MVCC).
     let listed = s.get_json("/v1/meshes").await;
     assert_eq!(listed["items"].as_array().unwrap().len(), 1);
-    sqlx::query("ROLLBACK").execute(&mut *lock).await.unwrap();
-    drop(lock);
+    lock.release().await;
 
     // The same request now succeeds, and the earlier mesh is intact.
     let r = s.post("/v1/meshes", "model/gltf-binary", glb).await;
@@ -302,6 +342,10 @@ async fn locked_database_answers_503_then_recovers() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn full_database_answers_503_and_stays_consistent() {
+    if on_postgres() {
+        eprintln!("skipped on PostgreSQL: the page cap is SQLite's");
+        return;
+    }
     // 100 pages of 4 KiB: room for the schema and a few meshes of ~70 KB each.
     let s = TestServer::start(|c| c.database_max_pages = Some(100)).await;
     let data = cylinder_data(Some(2));

@@ -1,19 +1,24 @@
 //! Restart: a job is running, the server process is killed (SIGKILL), a new one starts on
 //! the same database, and the job completes; meshes, sequences and earlier results are
-//! intact (issue 4, done-when 2).
+//! intact (issue 4, done-when 2). On SQLite the new process releases the job at once; on
+//! PostgreSQL (`RIGIDITY_TEST_DATABASE`) it claims it once the dead process's lease expires.
 
 mod common;
 
 use std::io::{BufRead, BufReader};
-use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use common::*;
+use rigidity::service::db::Database;
 use serde_json::{Value, json};
 
 /// Starts `rigidity serve` on a free port; returns the child and its base URL.
-fn spawn_server(db: &Path) -> (Child, String) {
+fn spawn_server(db: &Database) -> (Child, String) {
+    let database = match db {
+        Database::Sqlite(path) => path.display().to_string(),
+        Database::Postgres(url) => url.clone(),
+    };
     let mut child = Command::new(env!("CARGO_BIN_EXE_rigidity"))
         .args([
             "serve",
@@ -23,9 +28,11 @@ fn spawn_server(db: &Path) -> (Child, String) {
             "1",
             "--threads",
             "2",
+            "--lease-seconds",
+            "3",
         ])
         .arg("--database")
-        .arg(db)
+        .arg(database)
         .env("RIGIDITY_LOG", "warn")
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -47,7 +54,7 @@ fn spawn_server(db: &Path) -> (Child, String) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn killed_server_resumes_the_running_job() {
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("restart.sqlite3");
+    let db = test_database(&dir.path().join("restart.sqlite3")).await;
     let client = reqwest::Client::new();
     let data = cylinder_data(Some(10));
 

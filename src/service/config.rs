@@ -8,6 +8,7 @@ use anyhow::{Context, bail};
 use clap::Parser;
 
 use super::auth::{ApiKeys, SecretText};
+use super::db::Database;
 use crate::io::Limits;
 
 const MIB: usize = 1024 * 1024;
@@ -45,9 +46,16 @@ pub struct ServeArgs {
     /// Address to listen on (`127.0.0.1:0` picks a free port).
     #[arg(long, env = "RIGIDITY_BIND", default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
-    /// SQLite database file, created if missing.
+    /// The store: a SQLite file (created if missing; also `sqlite:PATH`), or a PostgreSQL
+    /// URL (`postgres://user:password@host:port/database`, the database must exist) that
+    /// several service processes share.
     #[arg(long, env = "RIGIDITY_DATABASE", default_value = "rigidity.sqlite3")]
-    pub database: PathBuf,
+    pub database: Database,
+    /// What this process does: `all` (the API and workers), `api` (uploads, results and
+    /// events; no solving) or `worker` (claims and solves jobs; serves only `/healthz`,
+    /// `/readyz` and `/metrics`). `api` and `worker` need a shared PostgreSQL store.
+    #[arg(long, env = "RIGIDITY_ROLE", value_enum, default_value_t = Role::All)]
+    pub role: Role,
     /// Worker tasks, each running one job at a time. Default: one per two cores, at least 1.
     #[arg(long, env = "RIGIDITY_WORKERS")]
     pub workers: Option<usize>,
@@ -144,13 +152,48 @@ impl ServeArgs {
     }
 }
 
+/// What a service process does.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Role {
+    /// The API and the workers.
+    #[default]
+    All,
+    /// The API only: uploads, jobs, results, events.
+    Api,
+    /// The workers only, with health and metrics.
+    Worker,
+}
+
+impl Role {
+    /// Its name in flags and metrics.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::All => "all",
+            Self::Api => "api",
+            Self::Worker => "worker",
+        }
+    }
+
+    /// Whether it serves the API.
+    pub fn serves_api(self) -> bool {
+        self != Self::Worker
+    }
+
+    /// Whether it runs workers.
+    pub fn runs_workers(self) -> bool {
+        self != Self::Api
+    }
+}
+
 /// Everything the server needs to run.
 #[derive(Debug, Clone)]
 pub struct Config {
     /// Address to listen on.
     pub bind: SocketAddr,
-    /// SQLite database file.
-    pub database: PathBuf,
+    /// The store: a SQLite file or a PostgreSQL URL.
+    pub database: Database,
+    /// What this process does.
+    pub role: Role,
     /// Worker tasks.
     pub workers: usize,
     /// Threads of the solver pool.
@@ -243,11 +286,12 @@ fn cores() -> usize {
 }
 
 impl Config {
-    /// Defaults for a database file: `127.0.0.1:0`, workers and threads from the cores.
-    pub fn new(database: impl Into<PathBuf>) -> Self {
+    /// Defaults for a store: `127.0.0.1:0`, workers and threads from the cores.
+    pub fn new(database: impl Into<Database>) -> Self {
         Self {
             bind: SocketAddr::from(([127, 0, 0, 1], 0)),
             database: database.into(),
+            role: Role::All,
             workers: (cores() / 2).max(1),
             threads: cores(),
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
@@ -273,8 +317,16 @@ impl TryFrom<&ServeArgs> for Config {
     type Error = anyhow::Error;
 
     fn try_from(a: &ServeArgs) -> anyhow::Result<Self> {
-        let mut c = Config::new(&a.database);
+        let mut c = Config::new(a.database.clone());
         c.bind = a.bind;
+        if a.role != Role::All && a.database.engine() != super::db::Engine::Postgres {
+            bail!(
+                "--role {} needs a store the other processes share: a PostgreSQL URL in \
+                 --database (a SQLite file belongs to one process)",
+                a.role.as_str()
+            );
+        }
+        c.role = a.role;
         if let Some(w) = a.workers {
             if w == 0 {
                 bail!("--workers must be at least 1");
@@ -366,12 +418,27 @@ impl TryFrom<&ServeArgs> for Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::service::db::Engine;
 
     fn parse(args: &[&str]) -> anyhow::Result<Config> {
         let mut argv = vec!["rigidity"];
         argv.extend_from_slice(args);
         let parsed = EnvOnly::try_parse_from(argv)?;
         Config::try_from(&parsed.args)
+    }
+
+    #[test]
+    fn roles_other_than_all_need_postgres() {
+        let c = parse(&[]).unwrap();
+        assert_eq!((c.role, c.database.engine()), (Role::All, Engine::Sqlite));
+        let e = parse(&["--role", "worker"]).unwrap_err().to_string();
+        assert!(
+            e.contains("--role worker needs") && e.contains("PostgreSQL"),
+            "{e}"
+        );
+        let c = parse(&["--role", "api", "--database", "postgres://u@h:5432/d"]).unwrap();
+        assert_eq!((c.role, c.database.engine()), (Role::Api, Engine::Postgres));
+        assert!(parse(&["--role", "nobody"]).is_err());
     }
 
     #[test]

@@ -21,11 +21,19 @@ pub struct Metrics {
     duration_count: AtomicU64,
 }
 
-/// Database-derived figures added at each scrape.
+/// Figures added at each scrape: the store's, and what this process is.
 #[derive(Debug, Default, Clone)]
 pub struct JobCounts {
-    /// Jobs by status (every status present, 0 included).
+    /// Jobs by status (every status present, 0 included), across every process.
     pub by_status: Vec<(String, i64)>,
+    /// This process's role (`all`, `api`, `worker`).
+    pub role: &'static str,
+    /// The store's engine (`sqlite`, `postgres`).
+    pub engine: &'static str,
+    /// Worker tasks this process runs.
+    pub workers: usize,
+    /// Jobs this process's workers run now.
+    pub running_here: usize,
 }
 
 impl Metrics {
@@ -53,6 +61,25 @@ impl Metrics {
     /// The exposition text.
     pub fn render(&self, jobs: &JobCounts) -> String {
         let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "# HELP rigidity_process This process: its role and its store's engine (always 1)."
+        );
+        let _ = writeln!(s, "# TYPE rigidity_process gauge");
+        let _ = writeln!(
+            s,
+            "rigidity_process{{role=\"{}\",engine=\"{}\"}} 1",
+            jobs.role, jobs.engine
+        );
+        let _ = writeln!(s, "# HELP rigidity_workers Worker tasks of this process.");
+        let _ = writeln!(s, "# TYPE rigidity_workers gauge");
+        let _ = writeln!(s, "rigidity_workers {}", jobs.workers);
+        let _ = writeln!(
+            s,
+            "# HELP rigidity_jobs_running_here Jobs this process's workers run now."
+        );
+        let _ = writeln!(s, "# TYPE rigidity_jobs_running_here gauge");
+        let _ = writeln!(s, "rigidity_jobs_running_here {}", jobs.running_here);
         let _ = writeln!(s, "# HELP rigidity_jobs Jobs in the store by status.");
         let _ = writeln!(s, "# TYPE rigidity_jobs gauge");
         let mut queued = 0;
@@ -136,7 +163,14 @@ mod tests {
         m.record_run("succeeded", 1.5);
         let text = m.render(&JobCounts {
             by_status: vec![("queued".into(), 4), ("running".into(), 1)],
+            role: "worker",
+            engine: "postgres",
+            workers: 2,
+            running_here: 1,
         });
+        assert!(text.contains("rigidity_jobs_running_here 1"));
+        assert!(text.contains("rigidity_process{role=\"worker\",engine=\"postgres\"} 1"));
+        assert!(text.contains("rigidity_workers 2"));
         assert!(text.contains(
             "rigidity_http_requests_total{method=\"GET\",route=\"/v1/jobs/{id}\",status=\"200\"} 2"
         ));

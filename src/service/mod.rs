@@ -1,4 +1,4 @@
-//! # The service: HTTP API, SQLite store, durable job queue and worker pool
+//! # The service: HTTP API, store (SQLite or PostgreSQL), durable job queue and worker pool
 //!
 //! `rigidity serve` (and plain `rigidity`): clients upload a reference mesh and a capture
 //! sequence, submit a job, watch it progress and fetch transforms, weights and a skinned
@@ -7,15 +7,19 @@
 //!
 //! - [`auth`] — API keys: the `Authorization: Bearer` check and the owner of resources.
 //! - [`config`] — flags, environment variables and the [`Config`] of a server.
-//! - [`db`] — SQLite in WAL mode: pools, migrations, the f32/u32 blob formats.
+//! - [`db`] — the store, and every SQL statement: SQLite in WAL mode or PostgreSQL, pools,
+//!   migrations, the f32/u32 blob formats.
 //! - [`problem`] — RFC 9457 problem+json errors, for every 4xx and 5xx.
 //! - [`api`] — the routes: meshes, sequences, jobs, health, metrics.
 //! - [`worker`] — the queue: lease-based claims, heartbeats, the solver on a rayon pool.
 //! - [`metrics`] — the Prometheus text at `/metrics`.
 //! - [`web`] — the viewer's pages and assets (`/`, `/jobs/{id}`, `/assets/…`), built into the binary.
 //!
-//! One server process per database file: at start every job left `running` is released
-//! for an immediate new claim, since the process that held it is gone.
+//! On SQLite, one server process per database file: at start every job left `running` is
+//! released for an immediate new claim, since the process that held it is gone. On
+//! PostgreSQL any number of processes share the store, each in a [`Role`] (`api`, `worker`
+//! or both); a dead process's jobs are claimed again when their leases expire, and
+//! `LISTEN`/`NOTIFY` carries new jobs and cancellations between processes.
 
 pub mod api;
 pub mod auth;
@@ -36,7 +40,7 @@ use anyhow::Context;
 use tokio::sync::{Notify, watch};
 use tokio::task::JoinHandle;
 
-pub use config::{Config, ServeArgs};
+pub use config::{Config, Role, ServeArgs};
 
 use db::Db;
 use metrics::Metrics;
@@ -130,15 +134,20 @@ pub async fn start(config: Config) -> anyhow::Result<RunningServer> {
         &db::DbOptions {
             busy_timeout: config.busy_timeout,
             max_page_count: config.database_max_pages,
+            migrate: true,
         },
     )
     .await?;
-    let released = worker::release_orphans(&db).await?;
-    if released > 0 {
-        tracing::info!(
-            jobs = released,
-            "released jobs left running by a previous process"
-        );
+    // A SQLite file has one server process: the jobs it finds running were the last
+    // process's. On a shared store they may be another process's, whose leases stand.
+    if db.engine() == db::Engine::Sqlite {
+        let released = db.release_orphans().await?;
+        if released > 0 {
+            tracing::info!(
+                jobs = released,
+                "released jobs left running by a previous process"
+            );
+        }
     }
     let pool = Arc::new(
         rayon::ThreadPoolBuilder::new()
@@ -160,9 +169,21 @@ pub async fn start(config: Config) -> anyhow::Result<RunningServer> {
         shutdown: shutdown.clone(),
         config,
     }));
-    let workers = (0..state.config.workers)
-        .map(|i| tokio::spawn(worker::run(state.clone(), pool.clone(), i)))
-        .collect();
+    let mut workers: Vec<JoinHandle<()>> = Vec::new();
+    if state.config.role.runs_workers() {
+        workers.extend(
+            (0..state.config.workers)
+                .map(|i| tokio::spawn(worker::run(state.clone(), pool.clone(), i))),
+        );
+        if state.db.engine() == db::Engine::Postgres {
+            workers.push(tokio::spawn(listen(state.clone())));
+        }
+    }
+    let worker_tasks = if state.config.role.runs_workers() {
+        state.config.workers
+    } else {
+        0
+    };
     let app = api::router(state.clone());
     let mut signal = shutdown;
     let server = tokio::spawn(async move {
@@ -172,7 +193,14 @@ pub async fn start(config: Config) -> anyhow::Result<RunningServer> {
             })
             .await
     });
-    tracing::info!(%addr, workers = state.config.workers, threads = state.config.threads, "serving");
+    tracing::info!(
+        %addr,
+        role = state.config.role.as_str(),
+        engine = state.db.engine().as_str(),
+        workers = worker_tasks,
+        threads = state.config.threads,
+        "serving"
+    );
     if state.config.api_keys.is_enabled() {
         let keys: Vec<&str> = state.config.api_keys.names().collect();
         tracing::info!(keys = ?keys, "API keys required on /v1");
@@ -190,6 +218,37 @@ pub async fn start(config: Config) -> anyhow::Result<RunningServer> {
         server,
         workers,
     })
+}
+
+/// Wakes this process's workers when another process queues a job, and stops a job it
+/// runs when a client cancels it through another process (PostgreSQL `LISTEN`). Without
+/// it the workers still find the job at their next poll, and the cancellation at the next
+/// heartbeat.
+async fn listen(state: AppState) {
+    let mut shutdown = state.shutdown.clone();
+    loop {
+        match state.db.listener().await {
+            Ok(Some(mut listener)) => loop {
+                tokio::select! {
+                    heard = listener.recv() => match heard {
+                        Ok(db::jobs::Announcement::Queued(_)) => state.wake.notify_one(),
+                        Ok(db::jobs::Announcement::Cancel(id)) => state.signal_cancel(&id),
+                        Err(e) => {
+                            tracing::warn!(error = %e, "listening for new jobs failed; polling");
+                            break;
+                        }
+                    },
+                    _ = shutdown.wait_for(|s| *s) => return,
+                }
+            },
+            Ok(None) => return,
+            Err(e) => tracing::warn!(error = %e, "cannot listen for new jobs; polling"),
+        }
+        tokio::select! {
+            () = tokio::time::sleep(state.config.poll_interval) => {},
+            _ = shutdown.wait_for(|s| *s) => return,
+        }
+    }
 }
 
 /// `rigidity serve`: logs to stderr, prints `listening on http://ADDR` on stdout, serves
@@ -218,6 +277,31 @@ pub fn serve_blocking(args: ServeArgs) -> anyhow::Result<()> {
         shutdown_signal().await;
         tracing::info!("shutting down");
         server.shutdown().await
+    })
+}
+
+/// Options of `rigidity migrate`.
+#[derive(clap::Args, Debug, Clone, PartialEq)]
+pub struct MigrateArgs {
+    /// The store, as `serve --database` names it.
+    #[arg(long, env = "RIGIDITY_DATABASE", default_value = "rigidity.sqlite3")]
+    pub database: db::Database,
+}
+
+/// `rigidity migrate`: applies the migrations this binary knows, prints what it did.
+///
+/// # Errors
+/// When the store cannot be reached or a migration fails.
+pub fn migrate_blocking(args: &MigrateArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("building the tokio runtime")?;
+    runtime.block_on(async {
+        let db = Db::open_with(&args.database, &db::DbOptions::default()).await?;
+        db.close().await;
+        println!("{} ({}) is migrated", args.database, db.engine().as_str());
+        anyhow::Ok(())
     })
 }
 

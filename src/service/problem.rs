@@ -253,18 +253,34 @@ pub const STORAGE_FULL_RETRY_SECONDS: u32 = 30;
 /// A database failure that is worth retrying later.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Transient {
-    /// SQLITE_BUSY or SQLITE_LOCKED (another writer holds the lock), or no connection
-    /// became free in time.
+    /// Another writer holds the lock (SQLite `SQLITE_BUSY`/`SQLITE_LOCKED`; PostgreSQL
+    /// `lock_timeout`, a deadlock or serialization failure, too many connections), or no
+    /// connection became free in time.
     Busy,
-    /// SQLITE_FULL: the disk, or the configured page cap, is full.
+    /// The disk, or SQLite's configured page cap, is full (`SQLITE_FULL`; PostgreSQL
+    /// `disk_full`).
     Full,
+    /// The database server cannot be reached, or it is shutting down.
+    Unreachable,
 }
 
-/// Whether `e` is a [`Transient`] failure, and which (SQLite primary result codes 5, 6, 13).
+/// Whether `e` is a [`Transient`] failure, and which (SQLite primary result codes 5, 6, 13;
+/// PostgreSQL SQLSTATEs of classes 40, 53, 55P03 and 57P0x; connection failures).
 pub fn transient(e: &sqlx::Error) -> Option<Transient> {
     match e {
         sqlx::Error::PoolTimedOut => Some(Transient::Busy),
+        sqlx::Error::Io(_) | sqlx::Error::PoolClosed | sqlx::Error::Tls(_) => {
+            Some(Transient::Unreachable)
+        }
         sqlx::Error::Database(d) => {
+            if let Some(pg) = d.try_downcast_ref::<sqlx::postgres::PgDatabaseError>() {
+                return match pg.code() {
+                    "55P03" | "40001" | "40P01" | "53300" => Some(Transient::Busy),
+                    "53100" => Some(Transient::Full),
+                    "57P01" | "57P02" | "57P03" => Some(Transient::Unreachable),
+                    _ => None,
+                };
+            }
             let code = d.code().and_then(|c| c.parse::<i64>().ok())?;
             match code & 0xff {
                 5 | 6 => Some(Transient::Busy),
@@ -288,6 +304,13 @@ impl From<sqlx::Error> for ApiError {
             Some(Transient::Full) => {
                 tracing::error!(error = %e, "database full");
                 Self::storage_full()
+            }
+            Some(Transient::Unreachable) => {
+                tracing::error!(error = %e, "database unreachable");
+                Self::unavailable(
+                    "the database is not reachable; nothing of this request was kept; retry \
+                     shortly",
+                )
             }
             None => Self::internal(&e),
         }
@@ -332,5 +355,26 @@ pub(crate) fn kind_of(status: StatusCode) -> &'static str {
         503 => "unavailable",
         s if s >= 500 => "internal",
         _ => "client-error",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_store_that_cannot_be_reached_is_503_not_500() {
+        let lost = sqlx::Error::Io(std::io::Error::from(std::io::ErrorKind::ConnectionReset));
+        assert_eq!(transient(&lost), Some(Transient::Unreachable));
+        let e = ApiError::from(lost);
+        assert_eq!(e.problem.status, 503);
+        assert!(
+            e.problem.detail.contains("not reachable"),
+            "{}",
+            e.problem.detail
+        );
+        assert_eq!(e.retry_after, Some(1));
+        assert_eq!(transient(&sqlx::Error::PoolTimedOut), Some(Transient::Busy));
+        assert_eq!(transient(&sqlx::Error::RowNotFound), None);
     }
 }

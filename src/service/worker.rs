@@ -17,44 +17,21 @@ use std::time::Instant;
 
 use axum::http::StatusCode;
 use rayon::ThreadPool;
-use sqlx::Row;
 use tokio::sync::watch;
 
 use super::AppState;
 use super::api::jobs::cancelled_problem;
+use super::db::jobs::{ClaimRequest, Claimed, Finish, ResultFrame};
 use super::db::{
-    Db, decode_points, encode_f32, encode_points, encode_vertex_ids, now_rfc3339, unix_now,
+    decode_points, encode_f32, encode_points, encode_vertex_ids, now_rfc3339, unix_now,
 };
 use super::problem::{ApiError, FieldError, Problem};
 use crate::geometry::Frame;
 use crate::io::result::ResultDocument;
 use crate::solver::{Control, Observer, Progress, SolverError, SolverParams, solve};
 
-/// Releases the leases of jobs left `running` by a process that is gone (one server per
-/// database file), so they are claimed again at once. Returns how many.
-///
-/// # Errors
-/// When the database cannot be written.
-pub async fn release_orphans(db: &Db) -> Result<u64, sqlx::Error> {
-    let r = sqlx::query(
-        "UPDATE jobs SET lease_owner = NULL, lease_expires_at = 0 WHERE status = 'running'",
-    )
-    .execute(&db.write)
-    .await?;
-    Ok(r.rows_affected())
-}
-
 /// A claimed job.
-#[derive(Debug)]
-struct Claim {
-    id: String,
-    mesh_id: String,
-    sequence_id: String,
-    frame_count: i64,
-    params: String,
-    attempt: i64,
-    run_id: i64,
-}
+type Claim = Claimed;
 
 /// The worker loop: claim, run, repeat, until shutdown.
 pub async fn run(state: AppState, pool: Arc<ThreadPool>, index: usize) {
@@ -90,18 +67,7 @@ fn problem_json(p: &Problem) -> String {
 /// Settles expired leases (cancelled, or out of attempts), then claims the oldest job.
 async fn claim(state: &AppState, owner: &str) -> Result<Option<Claim>, sqlx::Error> {
     let now = unix_now();
-    let stamp = now_rfc3339();
     let max = i64::from(state.config.max_attempts);
-    let mut tx = state.db.begin_immediate().await?;
-    sqlx::query(
-        "UPDATE jobs SET status = 'cancelled', error = ?, finished_at = ?, lease_owner = NULL \
-         WHERE status = 'running' AND lease_expires_at < ? AND cancel_requested = 1",
-    )
-    .bind(problem_json(&cancelled_problem()))
-    .bind(&stamp)
-    .bind(now)
-    .execute(&mut *tx)
-    .await?;
     let abandoned = ApiError::new(
         StatusCode::INTERNAL_SERVER_ERROR,
         "abandoned",
@@ -111,73 +77,25 @@ async fn claim(state: &AppState, owner: &str) -> Result<Option<Claim>, sqlx::Err
         ),
     )
     .into_problem();
-    sqlx::query(
-        "UPDATE jobs SET status = 'failed', error = ?, finished_at = ?, lease_owner = NULL \
-         WHERE status = 'running' AND lease_expires_at < ? AND attempts >= ?",
-    )
-    .bind(problem_json(&abandoned))
-    .bind(&stamp)
-    .bind(now)
-    .bind(max)
-    .execute(&mut *tx)
-    .await?;
-    let row = sqlx::query(
-        "UPDATE jobs SET status = 'running', attempts = attempts + 1, lease_owner = ?1, \
-             lease_expires_at = ?2, started_at = COALESCE(started_at, ?3), \
-             frames_done = 0, iteration = 0 \
-         WHERE id = (SELECT id FROM jobs \
-                     WHERE status = 'queued' OR (status = 'running' AND lease_expires_at < ?4) \
-                     ORDER BY seq LIMIT 1) \
-         RETURNING id, mesh_id, sequence_id, frame_count, params, attempts",
-    )
-    .bind(owner)
-    .bind(now + state.config.lease.as_secs_f64())
-    .bind(&stamp)
-    .bind(now)
-    .fetch_optional(&mut *tx)
-    .await?;
-    let Some(row) = row else {
-        tx.commit().await?;
-        return Ok(None);
-    };
-    let id: String = row.try_get("id")?;
-    let attempt: i64 = row.try_get("attempts")?;
-    let run_id: i64 = sqlx::query_scalar(
-        "INSERT INTO solver_runs (job_id, attempt, worker, started_at) VALUES (?, ?, ?, ?) \
-         RETURNING id",
-    )
-    .bind(&id)
-    .bind(attempt)
-    .bind(owner)
-    .bind(&stamp)
-    .fetch_one(&mut *tx)
-    .await?;
-    let claim = Claim {
-        id,
-        mesh_id: row.try_get("mesh_id")?,
-        sequence_id: row.try_get("sequence_id")?,
-        frame_count: row.try_get("frame_count")?,
-        params: row.try_get("params")?,
-        attempt,
-        run_id,
-    };
-    tx.commit().await?;
-    Ok(Some(claim))
+    state
+        .db
+        .claim(&ClaimRequest {
+            worker: owner,
+            now,
+            stamp: &now_rfc3339(),
+            lease_until: now + state.config.lease.as_secs_f64(),
+            max_attempts: max,
+            cancelled_problem: &problem_json(&cancelled_problem()),
+            abandoned_problem: &problem_json(&abandoned),
+        })
+        .await
 }
 
 /// What a run computed, ready to store.
 struct Computed {
     summary: String,
     glb: Vec<u8>,
-    frames: Vec<FrameBlobs>,
-}
-
-struct FrameBlobs {
-    index: i64,
-    time: f64,
-    vertices: Vec<u8>,
-    outlier_probability: Vec<u8>,
-    vertex_of_observation: Vec<u8>,
+    frames: Vec<ResultFrame>,
 }
 
 /// How a run ended.
@@ -226,13 +144,11 @@ impl Observer for JobObserver {
 
 async fn load_inputs(state: &AppState, job: &Claim) -> Result<(Vec<u8>, Vec<Frame>), Problem> {
     let internal = |e: &dyn std::fmt::Display| ApiError::internal(e).into_problem();
-    let mesh: Option<Vec<u8>> = sqlx::query_scalar(
-        "SELECT u.bytes FROM meshes m JOIN uploads u ON u.id = m.upload_id WHERE m.id = ?",
-    )
-    .bind(&job.mesh_id)
-    .fetch_optional(&state.db.read)
-    .await
-    .map_err(|e| internal(&e))?;
+    let mesh = state
+        .db
+        .mesh_bytes(&job.mesh_id)
+        .await
+        .map_err(|e| internal(&e))?;
     let mesh = mesh.ok_or_else(|| {
         ApiError::new(
             StatusCode::CONFLICT,
@@ -241,14 +157,11 @@ async fn load_inputs(state: &AppState, job: &Claim) -> Result<(Vec<u8>, Vec<Fram
         )
         .into_problem()
     })?;
-    let rows = sqlx::query(
-        "SELECT idx, time, points FROM frames WHERE sequence_id = ? AND idx < ? ORDER BY idx",
-    )
-    .bind(&job.sequence_id)
-    .bind(job.frame_count)
-    .fetch_all(&state.db.read)
-    .await
-    .map_err(|e| internal(&e))?;
+    let rows = state
+        .db
+        .input_frames(&job.sequence_id, job.frame_count)
+        .await
+        .map_err(|e| internal(&e))?;
     if rows.len() as i64 != job.frame_count {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
@@ -263,13 +176,11 @@ async fn load_inputs(state: &AppState, job: &Claim) -> Result<(Vec<u8>, Vec<Fram
         .into_problem());
     }
     let mut frames = Vec::with_capacity(rows.len());
-    for r in &rows {
-        let idx: i64 = r.try_get("idx").map_err(|e| internal(&e))?;
-        let blob: Vec<u8> = r.try_get("points").map_err(|e| internal(&e))?;
-        let points = decode_points(&blob)
-            .ok_or_else(|| internal(&format!("corrupt points blob of frame {idx}")))?;
+    for r in rows {
+        let points = decode_points(&r.points)
+            .ok_or_else(|| internal(&format!("corrupt points blob of frame {}", r.idx)))?;
         frames.push(Frame {
-            time: r.try_get("time").map_err(|e| internal(&e))?,
+            time: r.time,
             points,
         });
     }
@@ -323,8 +234,8 @@ fn compute(
     let frames = out
         .frames
         .iter()
-        .map(|f| FrameBlobs {
-            index: f.index as i64,
+        .map(|f| ResultFrame {
+            idx: f.index as i64,
             time: f.time,
             vertices: encode_points(&f.deformed),
             outlier_probability: encode_f32(&f.outlier_probability),
@@ -397,12 +308,9 @@ async fn execute(state: &AppState, pool: &Arc<ThreadPool>, owner: &str, job: Cla
             "unrecorded"
         }
     };
-    let _ = sqlx::query("UPDATE solver_runs SET finished_at = ?, outcome = ? WHERE id = ?")
-        .bind(now_rfc3339())
-        .bind(label)
-        .bind(job.run_id)
-        .execute(&state.db.write)
-        .await;
+    if let Err(e) = state.db.finish_run(job.run_id, label, &now_rfc3339()).await {
+        tracing::warn!(job = %job.id, error = %e, "could not note the run's end");
+    }
     let seconds = started.elapsed().as_secs_f64();
     state.metrics.record_run(label, seconds);
     tracing::info!(job = %job.id, outcome = label, seconds, "job finished");
@@ -513,19 +421,11 @@ async fn heartbeat(
             p.iteration as i64,
         )
     });
-    let row: Option<i64> = sqlx::query_scalar(
-        "UPDATE jobs SET lease_expires_at = ?, frames_done = ?, frames_total = ?, iteration = ? \
-         WHERE id = ? AND lease_owner = ? AND status = 'running' RETURNING cancel_requested",
-    )
-    .bind(unix_now() + state.config.lease.as_secs_f64())
-    .bind(done)
-    .bind(total)
-    .bind(iteration)
-    .bind(id)
-    .bind(owner)
-    .fetch_optional(&state.db.write)
-    .await?;
-    Ok(row.map(|c| c != 0))
+    let lease_until = unix_now() + state.config.lease.as_secs_f64();
+    state
+        .db
+        .heartbeat(id, owner, lease_until, (done, total, iteration))
+        .await
 }
 
 /// Stores the outcome in one transaction if the lease is still ours; `Ok(false)` if not.
@@ -539,87 +439,24 @@ async fn record(
     if stop == Stop::LeaseLost {
         return Ok(false);
     }
-    let now = now_rfc3339();
-    let mut tx = state.db.begin_immediate().await?;
-    let owned = |sql: &'static str| sqlx::query(sql);
-    let updated = match (&outcome, stop) {
-        (Outcome::Succeeded(_), _) => {
-            owned(
-                "UPDATE jobs SET status = 'succeeded', finished_at = ?, lease_owner = NULL, \
-                 frames_done = frames_total, error = NULL \
-                 WHERE id = ? AND lease_owner = ? AND status = 'running'",
-            )
-            .bind(&now)
-            .bind(&job.id)
-            .bind(owner)
-            .execute(&mut *tx)
-            .await?
-        }
+    let cancelled = problem_json(&cancelled_problem());
+    let failed;
+    let finish = match (&outcome, stop) {
+        (Outcome::Succeeded(c), _) => Finish::Succeeded {
+            summary: &c.summary,
+            glb: &c.glb,
+            frames: &c.frames,
+        },
         // A graceful stop: back to the queue; this claim does not count as an attempt.
-        (_, Stop::Shutdown) => {
-            owned(
-                "UPDATE jobs SET status = 'queued', lease_owner = NULL, lease_expires_at = NULL, \
-                 attempts = MAX(attempts - 1, 0) \
-                 WHERE id = ? AND lease_owner = ? AND status = 'running'",
-            )
-            .bind(&job.id)
-            .bind(owner)
-            .execute(&mut *tx)
-            .await?
-        }
+        (_, Stop::Shutdown) => Finish::Requeue,
         (Outcome::Failed(problem), _) => {
-            owned(
-                "UPDATE jobs SET status = 'failed', finished_at = ?, lease_owner = NULL, error = ? \
-                 WHERE id = ? AND lease_owner = ? AND status = 'running'",
-            )
-            .bind(&now)
-            .bind(problem_json(problem))
-            .bind(&job.id)
-            .bind(owner)
-            .execute(&mut *tx)
-            .await?
+            failed = problem_json(problem);
+            Finish::Failed(&failed)
         }
-        (Outcome::Cancelled, _) => owned(
-            "UPDATE jobs SET status = 'cancelled', finished_at = ?, lease_owner = NULL, error = ? \
-                 WHERE id = ? AND lease_owner = ? AND status = 'running'",
-        )
-        .bind(&now)
-        .bind(problem_json(&cancelled_problem()))
-        .bind(&job.id)
-        .bind(owner)
-        .execute(&mut *tx)
-        .await?,
+        (Outcome::Cancelled, _) => Finish::Cancelled(&cancelled),
     };
-    if updated.rows_affected() == 0 {
-        tx.rollback().await?;
-        return Ok(false);
-    }
-    if let Outcome::Succeeded(c) = &outcome {
-        sqlx::query("INSERT OR REPLACE INTO results (job_id, summary, glb) VALUES (?, ?, ?)")
-            .bind(&job.id)
-            .bind(&c.summary)
-            .bind(&c.glb)
-            .execute(&mut *tx)
-            .await?;
-        sqlx::query("DELETE FROM result_frames WHERE job_id = ?")
-            .bind(&job.id)
-            .execute(&mut *tx)
-            .await?;
-        for f in &c.frames {
-            sqlx::query(
-                "INSERT INTO result_frames (job_id, idx, time, vertices, outlier_probability, \
-                 vertex_of_observation) VALUES (?, ?, ?, ?, ?, ?)",
-            )
-            .bind(&job.id)
-            .bind(f.index)
-            .bind(f.time)
-            .bind(&f.vertices)
-            .bind(&f.outlier_probability)
-            .bind(&f.vertex_of_observation)
-            .execute(&mut *tx)
-            .await?;
-        }
-    }
-    tx.commit().await?;
-    Ok(true)
+    state
+        .db
+        .finish_job(&job.id, owner, &now_rfc3339(), &finish)
+        .await
 }

@@ -1,5 +1,10 @@
 //! Shared helpers of the service tests: a real server on 127.0.0.1:0 with a temporary
-//! SQLite file, an HTTP client, the synthetic cylinder as uploads, and problem+json checks.
+//! store, an HTTP client, the synthetic cylinder as uploads, and problem+json checks.
+//!
+//! The store is a SQLite file in a temporary directory, or, when `RIGIDITY_TEST_DATABASE`
+//! names a PostgreSQL server (`postgres://user@host:port/db`, as `scripts/postgres.sh`
+//! prints), a fresh database on it for each server. `.ci/run` runs the service tests both
+//! ways.
 
 #![allow(dead_code)]
 
@@ -13,6 +18,7 @@ use reqwest::{Client, Response, StatusCode};
 use rigidity::geometry::Frame;
 use rigidity::io::frames::{Sequence, write_sequence_json};
 use rigidity::io::skinned::write_mesh_glb;
+use rigidity::service::db::Database;
 use rigidity::service::{Config, RunningServer};
 use rigidity::synth::{SynthOptions, SynthSequence, cylinder};
 use serde_json::{Value, json};
@@ -22,8 +28,53 @@ pub struct TestServer {
     pub server: RunningServer,
     pub client: Client,
     pub base: String,
+    /// Where a SQLite store's file is (or would be: with PostgreSQL, the temporary
+    /// directory still exists and holds nothing).
     pub db_path: PathBuf,
+    /// The store the server runs on.
+    pub database: Database,
     _dir: tempfile::TempDir,
+}
+
+/// The PostgreSQL server the tests run on, if `RIGIDITY_TEST_DATABASE` names one.
+pub fn postgres_server() -> Option<String> {
+    std::env::var("RIGIDITY_TEST_DATABASE")
+        .ok()
+        .filter(|u| u.starts_with("postgres://") || u.starts_with("postgresql://"))
+}
+
+/// Whether the tests run on PostgreSQL.
+pub fn on_postgres() -> bool {
+    postgres_server().is_some()
+}
+
+/// A store for one test server: a fresh database on the PostgreSQL server of
+/// `RIGIDITY_TEST_DATABASE`, or else the SQLite file `sqlite_file`.
+pub async fn test_database(sqlite_file: &Path) -> Database {
+    let Some(server) = postgres_server() else {
+        return Database::Sqlite(sqlite_file.to_path_buf());
+    };
+    use sqlx::Connection;
+    let name = format!("rigidity_test_{}", uuid::Uuid::new_v4().simple());
+    let mut admin = sqlx::PgConnection::connect(&server)
+        .await
+        .expect("connect to the test PostgreSQL server");
+    sqlx::query(&format!("CREATE DATABASE {name}"))
+        .execute(&mut admin)
+        .await
+        .expect("create a test database");
+    admin.close().await.ok();
+    // The server's URL with the new database as its path (any query string kept).
+    let (base, query) = server.split_once('?').unwrap_or((&server, ""));
+    let scheme_end = base.find("://").map_or(0, |i| i + 3);
+    let host_end = base[scheme_end..]
+        .find('/')
+        .map_or(base.len(), |i| scheme_end + i);
+    let mut url = format!("{}/{name}", &base[..host_end]);
+    if !query.is_empty() {
+        url = format!("{url}?{query}");
+    }
+    Database::Postgres(url)
 }
 
 impl TestServer {
@@ -31,7 +82,8 @@ impl TestServer {
     pub async fn start(adjust: impl FnOnce(&mut Config)) -> Self {
         let dir = tempfile::tempdir().expect("temp dir");
         let db_path = dir.path().join("test.sqlite3");
-        let mut config = Config::new(&db_path);
+        let database = test_database(&db_path).await;
+        let mut config = Config::new(database.clone());
         config.workers = 1;
         config.threads = 2;
         config.progress_interval = Duration::from_millis(100);
@@ -46,6 +98,7 @@ impl TestServer {
             client: Client::new(),
             base,
             db_path,
+            database,
             _dir: dir,
         }
     }
@@ -289,21 +342,32 @@ pub fn assert_valid_glb(name: &str, bytes: &[u8]) {
     );
 }
 
-/// Counts rows of `solver_runs` per job, read straight from the database file.
-pub async fn solver_runs_per_job(db_path: &Path) -> Vec<(String, i64)> {
-    use sqlx::sqlite::SqliteConnectOptions;
-    let pool = sqlx::SqlitePool::connect_with(
-        SqliteConnectOptions::new()
-            .filename(db_path)
-            .read_only(true),
-    )
-    .await
-    .expect("open the database");
-    let rows: Vec<(String, i64)> =
-        sqlx::query_as("SELECT job_id, COUNT(*) FROM solver_runs GROUP BY job_id ORDER BY job_id")
-            .fetch_all(&pool)
+/// Counts rows of `solver_runs` per job, read straight from the store.
+pub async fn solver_runs_per_job(database: &Database) -> Vec<(String, i64)> {
+    const SQL: &str = "SELECT job_id, COUNT(*) FROM solver_runs GROUP BY job_id ORDER BY job_id";
+    match database {
+        Database::Sqlite(path) => {
+            use sqlx::sqlite::SqliteConnectOptions;
+            let pool = sqlx::SqlitePool::connect_with(
+                SqliteConnectOptions::new().filename(path).read_only(true),
+            )
             .await
-            .expect("read solver_runs");
-    pool.close().await;
-    rows
+            .expect("open the database");
+            let rows = sqlx::query_as(SQL)
+                .fetch_all(&pool)
+                .await
+                .expect("read solver_runs");
+            pool.close().await;
+            rows
+        }
+        Database::Postgres(url) => {
+            let pool = sqlx::PgPool::connect(url).await.expect("connect");
+            let rows = sqlx::query_as(SQL)
+                .fetch_all(&pool)
+                .await
+                .expect("read solver_runs");
+            pool.close().await;
+            rows
+        }
+    }
 }

@@ -9,8 +9,6 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
-use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 use utoipa::{IntoParams, ToSchema};
 
 use super::meshes::find_mesh;
@@ -20,6 +18,7 @@ use crate::io::result::FrameDocument;
 use crate::service::AppState;
 use crate::service::auth::Owner;
 use crate::service::config::JobLimits;
+use crate::service::db::jobs::{Cancelled, JobRow, NewJob, Submitted};
 use crate::service::db::{decode_f32, decode_points, decode_vertex_ids, now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, Problem};
 use crate::solver::{AUTO_CLUSTERS, Clusters, SolverError, SolverParams};
@@ -147,11 +146,6 @@ pub struct JobDoc {
     pub urls: JobUrls,
 }
 
-/// The columns [`job_of`] reads.
-pub const JOB_COLUMNS: &str = "seq, id, status, mesh_id, sequence_id, frame_count, params, \
-     frames_done, frames_total, iteration, attempts, cancel_requested, error, created_at, \
-     started_at, finished_at";
-
 fn decode_error(column: &str, e: impl std::error::Error + Send + Sync + 'static) -> sqlx::Error {
     sqlx::Error::ColumnDecode {
         index: column.into(),
@@ -159,39 +153,38 @@ fn decode_error(column: &str, e: impl std::error::Error + Send + Sync + 'static)
     }
 }
 
-/// A job from a row of [`JOB_COLUMNS`].
-pub fn job_of(row: &SqliteRow) -> Result<JobDoc, sqlx::Error> {
-    let id: String = row.try_get("id")?;
-    let status: String = row.try_get("status")?;
-    let status = JobStatus::parse(&status).ok_or_else(|| sqlx::Error::ColumnDecode {
+/// A job from its row.
+pub fn job_of(row: &JobRow) -> Result<JobDoc, sqlx::Error> {
+    let status = JobStatus::parse(&row.status).ok_or_else(|| sqlx::Error::ColumnDecode {
         index: "status".into(),
-        source: format!("unknown status `{status}`").into(),
+        source: format!("unknown status `{}`", row.status).into(),
     })?;
-    let params: String = row.try_get("params")?;
-    let params = serde_json::from_str(&params).map_err(|e| decode_error("params", e))?;
-    let error: Option<String> = row.try_get("error")?;
-    let error = error
-        .map(|e| serde_json::from_str(&e))
+    let params = serde_json::from_str(&row.params).map_err(|e| decode_error("params", e))?;
+    let error = row
+        .error
+        .as_deref()
+        .map(serde_json::from_str)
         .transpose()
         .map_err(|e| decode_error("error", e))?;
-    let base = format!("/v1/jobs/{id}");
+    let base = format!("/v1/jobs/{}", row.id);
     Ok(JobDoc {
+        id: row.id.clone(),
         status,
-        mesh_id: row.try_get("mesh_id")?,
-        sequence_id: row.try_get("sequence_id")?,
-        frame_count: row.try_get::<i64, _>("frame_count")? as usize,
+        mesh_id: row.mesh_id.clone(),
+        sequence_id: row.sequence_id.clone(),
+        frame_count: row.frame_count as usize,
         params,
         progress: ProgressDoc {
-            frames_done: row.try_get::<i64, _>("frames_done")? as usize,
-            frames_total: row.try_get::<i64, _>("frames_total")? as usize,
-            iteration: row.try_get::<i64, _>("iteration")? as usize,
+            frames_done: row.frames_done as usize,
+            frames_total: row.frames_total as usize,
+            iteration: row.iteration as usize,
         },
-        attempts: row.try_get::<i64, _>("attempts")? as u32,
-        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
+        attempts: row.attempts as u32,
+        cancel_requested: row.cancel_requested != 0,
         error,
-        created_at: row.try_get("created_at")?,
-        started_at: row.try_get("started_at")?,
-        finished_at: row.try_get("finished_at")?,
+        created_at: row.created_at.clone(),
+        started_at: row.started_at.clone(),
+        finished_at: row.finished_at.clone(),
         urls: JobUrls {
             self_: base.clone(),
             events: format!("{base}/events"),
@@ -200,18 +193,12 @@ pub fn job_of(row: &SqliteRow) -> Result<JobDoc, sqlx::Error> {
             frames: format!("{base}/frames/{{index}}"),
             skinned_glb: format!("{base}/skinned.glb"),
         },
-        id,
     })
 }
 
 /// The job `id` of `owner`, if any.
 pub async fn find_job(state: &AppState, owner: &str, id: &str) -> ApiResult<Option<JobDoc>> {
-    let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = ? AND owner = ?");
-    let row = sqlx::query(&sql)
-        .bind(id)
-        .bind(owner)
-        .fetch_optional(&state.db.read)
-        .await?;
+    let row = state.db.find_job(owner, id).await?;
     Ok(row.as_ref().map(job_of).transpose()?)
 }
 
@@ -372,17 +359,30 @@ pub async fn create_job(
             .unwrap_or_default()
             .as_bytes(),
     );
-    let mut tx = state.db.begin_immediate().await?;
-    if let Some(key) = &key {
-        let existing: Option<(String, Option<String>)> = sqlx::query_as(
-            "SELECT id, request_hash FROM jobs WHERE owner = ? AND idempotency_key = ?",
-        )
-        .bind(owner.as_str())
-        .bind(key)
-        .fetch_optional(&mut *tx)
+    let id = uuid::Uuid::new_v4().to_string();
+    let max_queued = state.config.job_limits.max_queued_per_key;
+    let submitted = state
+        .db
+        .create_job(&NewJob {
+            id: &id,
+            owner: owner.as_str(),
+            mesh_id: &mesh.id,
+            sequence_id: &sequence.id,
+            params: &params,
+            idempotency_key: key.as_deref(),
+            request_hash: &hash,
+            created_at: &now_rfc3339(),
+            max_queued,
+            frame_step: solver_params.frame_step as u64,
+            restarts: solver_params.restarts as u64,
+        })
         .await?;
-        if let Some((id, existing_hash)) = existing {
-            drop(tx);
+    match submitted {
+        Submitted::Created => {}
+        Submitted::Existing {
+            id,
+            request_hash: existing_hash,
+        } => {
             if existing_hash.as_deref() != Some(hash.as_str()) {
                 return Err(ApiError::invalid(
                     "Idempotency-Key",
@@ -395,52 +395,24 @@ pub async fn create_job(
                 .insert("idempotent-replayed", HeaderValue::from_static("true"));
             return Ok(r);
         }
+        Submitted::QueueFull(queued) => {
+            return Err(ApiError::too_many(
+                "max_queued_jobs_per_key",
+                max_queued,
+                format!(
+                    "this key has {queued} jobs queued, the limit of {max_queued} \
+                     (max_queued_jobs_per_key); retry once some have started"
+                ),
+                QUEUE_FULL_RETRY_SECONDS,
+            ));
+        }
+        Submitted::InputGone(what) => {
+            return Err(ApiError::invalid(
+                format!("{what}_id"),
+                format!("the {what} was just deleted"),
+            ));
+        }
     }
-    let max_queued = state.config.job_limits.max_queued_per_key;
-    let queued: i64 =
-        sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE owner = ? AND status = 'queued'")
-            .bind(owner.as_str())
-            .fetch_one(&mut *tx)
-            .await?;
-    if queued as usize >= max_queued {
-        return Err(ApiError::too_many(
-            "max_queued_jobs_per_key",
-            max_queued,
-            format!(
-                "this key has {queued} jobs queued, the limit of {max_queued} \
-                 (max_queued_jobs_per_key); retry once some have started"
-            ),
-            QUEUE_FULL_RETRY_SECONDS,
-        ));
-    }
-    let frame_count: i64 = sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ?")
-        .bind(&sequence.id)
-        .fetch_optional(&mut *tx)
-        .await?
-        .ok_or_else(|| ApiError::invalid("sequence_id", "the sequence was just deleted"))?;
-    let id = uuid::Uuid::new_v4().to_string();
-    sqlx::query(
-        "INSERT INTO jobs (id, owner, mesh_id, sequence_id, frame_count, frames_total, params, \
-         status, idempotency_key, request_hash, created_at) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, 'queued', ?, ?, ?)",
-    )
-    .bind(&id)
-    .bind(owner.as_str())
-    .bind(&mesh.id)
-    .bind(&sequence.id)
-    .bind(frame_count)
-    // What the solver will process: every `frame_step`-th frame, once per restart.
-    .bind(
-        ((frame_count as u64).div_ceil(solver_params.frame_step.max(1) as u64)
-            * solver_params.restarts.max(1) as u64) as i64,
-    )
-    .bind(&params)
-    .bind(&key)
-    .bind(&hash)
-    .bind(now_rfc3339())
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
     state.wake.notify_one();
     let job = job_or_404(&state, &owner, &id).await?;
     Ok(created(StatusCode::ACCEPTED, &job.urls.self_, &job))
@@ -486,21 +458,13 @@ pub async fn list_jobs(
         order: q.order,
     }
     .bounds()?;
-    let sql = format!(
-        "SELECT {JOB_COLUMNS} FROM jobs WHERE owner = ?1 \
-         AND (?2 IS NULL OR status = ?2) AND {} LIMIT ?4",
-        b.sql("seq", "?3")
-    );
-    let rows = sqlx::query(&sql)
-        .bind(owner.as_str())
-        .bind(q.status.map(JobStatus::as_str))
-        .bind(b.after)
-        .bind(b.size + 1)
-        .fetch_all(&state.db.read)
+    let rows = state
+        .db
+        .list_jobs(owner.as_str(), q.status.map(JobStatus::as_str), b.page())
         .await?;
     let rows = rows
         .iter()
-        .map(|r| Ok((r.try_get::<i64, _>("seq")?, job_of(r)?)))
+        .map(|r| Ok((r.seq, job_of(r)?)))
         .collect::<Result<Vec<_>, sqlx::Error>>()?;
     Ok(axum::Json(page_of(rows, b.size)))
 }
@@ -544,45 +508,21 @@ pub async fn cancel_job(
     owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let mut tx = state.db.begin_immediate().await?;
-    let status: Option<String> =
-        sqlx::query_scalar("SELECT status FROM jobs WHERE id = ? AND owner = ?")
-            .bind(&id)
-            .bind(owner.as_str())
-            .fetch_optional(&mut *tx)
-            .await?;
-    let Some(status) = status.as_deref().and_then(JobStatus::parse) else {
-        return Err(ApiError::not_found("job", &id));
-    };
-    let code = match status {
-        JobStatus::Queued => {
-            let problem = cancelled_problem();
-            sqlx::query(
-                "UPDATE jobs SET status = 'cancelled', cancel_requested = 1, error = ?, \
-                 finished_at = ? WHERE id = ?",
-            )
-            .bind(serde_json::to_string(&problem).unwrap_or_default())
-            .bind(now_rfc3339())
-            .bind(&id)
-            .execute(&mut *tx)
-            .await?;
-            StatusCode::OK
-        }
-        JobStatus::Running => {
-            sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = ?")
-                .bind(&id)
-                .execute(&mut *tx)
-                .await?;
-            StatusCode::ACCEPTED
-        }
-        done => {
+    let problem = serde_json::to_string(&cancelled_problem()).unwrap_or_default();
+    let code = match state
+        .db
+        .cancel_job(owner.as_str(), &id, &problem, &now_rfc3339())
+        .await?
+    {
+        Cancelled::Now => StatusCode::OK,
+        Cancelled::Requested => StatusCode::ACCEPTED,
+        Cancelled::NotFound => return Err(ApiError::not_found("job", &id)),
+        Cancelled::Finished(status) => {
             return Err(ApiError::conflict(format!(
-                "job `{id}` has already finished ({})",
-                done.as_str()
+                "job `{id}` has already finished ({status})"
             )));
         }
     };
-    tx.commit().await?;
     state.signal_cancel(&id);
     let job = job_or_404(&state, &owner, &id).await?;
     Ok((code, axum::Json(job)).into_response())
@@ -740,11 +680,7 @@ pub async fn job_result(
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     succeeded_job(&state, &owner, &id).await?;
-    let summary: Option<String> =
-        sqlx::query_scalar("SELECT summary FROM results WHERE job_id = ?")
-            .bind(&id)
-            .fetch_optional(&state.db.read)
-            .await?;
+    let summary = state.db.result_summary(&id).await?;
     let summary = summary
         .ok_or_else(|| ApiError::internal(&format!("job {id} succeeded without a result")))?;
     let mut r = Response::new(axum::body::Body::from(summary));
@@ -780,30 +716,24 @@ pub async fn job_frame(
     Path((id, index)): Path<(String, u32)>,
 ) -> ApiResult<axum::Json<FrameDocument>> {
     succeeded_job(&state, &owner, &id).await?;
-    let row = sqlx::query(
-        "SELECT time, vertices, outlier_probability, vertex_of_observation FROM result_frames \
-         WHERE job_id = ? AND idx = ?",
-    )
-    .bind(&id)
-    .bind(i64::from(index))
-    .fetch_optional(&state.db.read)
-    .await?
-    .ok_or_else(|| {
-        ApiError::new(
-            StatusCode::NOT_FOUND,
-            "not-found",
-            format!("job `{id}` did not process frame {index}"),
-        )
-    })?;
+    let row = state
+        .db
+        .result_frame(&id, i64::from(index))
+        .await?
+        .ok_or_else(|| {
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                "not-found",
+                format!("job `{id}` did not process frame {index}"),
+            )
+        })?;
     let corrupt = || ApiError::internal(&format!("corrupt result blob for job {id} frame {index}"));
-    let vertices = decode_points(&row.try_get::<Vec<u8>, _>("vertices")?).ok_or_else(corrupt)?;
-    let outliers =
-        decode_f32(&row.try_get::<Vec<u8>, _>("outlier_probability")?).ok_or_else(corrupt)?;
-    let owners = decode_vertex_ids(&row.try_get::<Vec<u8>, _>("vertex_of_observation")?)
-        .ok_or_else(corrupt)?;
+    let vertices = decode_points(&row.vertices).ok_or_else(corrupt)?;
+    let outliers = decode_f32(&row.outlier_probability).ok_or_else(corrupt)?;
+    let owners = decode_vertex_ids(&row.vertex_of_observation).ok_or_else(corrupt)?;
     Ok(axum::Json(FrameDocument {
         index: index as usize,
-        time: row.try_get("time")?,
+        time: row.time,
         vertices: vertices.iter().map(|p| [p.x, p.y, p.z]).collect(),
         outlier_probability: outliers.into_iter().map(f64::from).collect(),
         vertex_of_observation: owners,
@@ -830,10 +760,7 @@ pub async fn skinned_glb(
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     succeeded_job(&state, &owner, &id).await?;
-    let glb: Option<Vec<u8>> = sqlx::query_scalar("SELECT glb FROM results WHERE job_id = ?")
-        .bind(&id)
-        .fetch_optional(&state.db.read)
-        .await?;
+    let glb = state.db.result_glb(&id).await?;
     let glb =
         glb.ok_or_else(|| ApiError::internal(&format!("job {id} succeeded without a GLB")))?;
     Ok(binary("model/gltf-binary", glb))

@@ -4,8 +4,6 @@ use axum::extract::{Path, Query, Request, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
-use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 use utoipa::{IntoParams, ToSchema};
 
 use super::{
@@ -13,6 +11,7 @@ use super::{
 };
 use crate::service::AppState;
 use crate::service::auth::Owner;
+use crate::service::db::resources::{Deleted, MeshRow, NewMesh, NewUpload};
 use crate::service::db::{now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, Problem};
 
@@ -87,40 +86,28 @@ pub fn check_name(name: &Option<String>, max: usize) -> ApiResult<()> {
     Ok(())
 }
 
-const MESH_COLUMNS: &str = "m.seq, m.id, m.name, m.vertex_count, m.triangle_count, m.bbox, m.created_at, \
-     u.content_type, u.size_bytes, u.sha256";
-
-fn mesh_of(row: &SqliteRow) -> Result<MeshDoc, sqlx::Error> {
-    let bbox: String = row.try_get("bbox")?;
-    let bbox: BboxDoc = serde_json::from_str(&bbox).map_err(|e| sqlx::Error::ColumnDecode {
+fn mesh_of(row: MeshRow) -> Result<MeshDoc, sqlx::Error> {
+    let bbox: BboxDoc = serde_json::from_str(&row.bbox).map_err(|e| sqlx::Error::ColumnDecode {
         index: "bbox".into(),
         source: Box::new(e),
     })?;
     Ok(MeshDoc {
-        id: row.try_get("id")?,
-        name: row.try_get("name")?,
-        vertex_count: row.try_get::<i64, _>("vertex_count")? as usize,
-        triangle_count: row.try_get::<i64, _>("triangle_count")? as usize,
+        id: row.id,
+        name: row.name,
+        vertex_count: row.vertex_count as usize,
+        triangle_count: row.triangle_count as usize,
         bbox,
-        created_at: row.try_get("created_at")?,
-        content_type: row.try_get("content_type")?,
-        size_bytes: row.try_get("size_bytes")?,
-        sha256: row.try_get("sha256")?,
+        created_at: row.created_at,
+        content_type: row.content_type,
+        size_bytes: row.size_bytes,
+        sha256: row.sha256,
     })
 }
 
 /// The mesh `id` of `owner`, if any.
 pub async fn find_mesh(state: &AppState, owner: &str, id: &str) -> ApiResult<Option<MeshDoc>> {
-    let sql = format!(
-        "SELECT {MESH_COLUMNS} FROM meshes m JOIN uploads u ON u.id = m.upload_id \
-         WHERE m.id = ? AND m.owner = ?"
-    );
-    let row = sqlx::query(&sql)
-        .bind(id)
-        .bind(owner)
-        .fetch_optional(&state.db.read)
-        .await?;
-    Ok(row.as_ref().map(mesh_of).transpose()?)
+    let row = state.db.find_mesh(owner, id).await?;
+    Ok(row.map(mesh_of).transpose()?)
 }
 
 const MESH_TYPES: [&str; 2] = ["model/gltf-binary", "model/gltf+json"];
@@ -178,35 +165,25 @@ pub async fn create_mesh(
     let upload_id = uuid::Uuid::new_v4().to_string();
     let now = now_rfc3339();
     let sha = sha256_hex(&body);
-    let mut tx = state.db.begin_immediate().await?;
-    sqlx::query(
-        "INSERT INTO uploads (id, owner, content_type, sha256, size_bytes, bytes, created_at) \
-         VALUES (?, ?, ?, ?, ?, ?, ?)",
-    )
-    .bind(&upload_id)
-    .bind(owner.as_str())
-    .bind(&ct)
-    .bind(&sha)
-    .bind(body.len() as i64)
-    .bind(body.as_ref())
-    .bind(&now)
-    .execute(&mut *tx)
-    .await?;
-    sqlx::query(
-        "INSERT INTO meshes (id, owner, name, upload_id, vertex_count, triangle_count, bbox, created_at) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-    )
-    .bind(&id)
-    .bind(owner.as_str())
-    .bind(&q.name)
-    .bind(&upload_id)
-    .bind(mesh.vertices.len() as i64)
-    .bind(mesh.triangles.len() as i64)
-    .bind(serde_json::to_string(&bbox).map_err(|e| ApiError::internal(&e))?)
-    .bind(&now)
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
+    let bbox_json = serde_json::to_string(&bbox).map_err(|e| ApiError::internal(&e))?;
+    state
+        .db
+        .insert_mesh(&NewMesh {
+            id: &id,
+            owner: owner.as_str(),
+            name: q.name.as_deref(),
+            upload: NewUpload {
+                id: &upload_id,
+                content_type: &ct,
+                sha256: &sha,
+                bytes: &body,
+            },
+            vertex_count: mesh.vertices.len() as i64,
+            triangle_count: mesh.triangles.len() as i64,
+            bbox: &bbox_json,
+            created_at: &now,
+        })
+        .await?;
     let doc = MeshDoc {
         id: id.clone(),
         name: q.name,
@@ -244,20 +221,10 @@ pub async fn list_meshes(
     Query(q): Query<PageQuery>,
 ) -> ApiResult<axum::Json<Page<MeshDoc>>> {
     let b = q.bounds()?;
-    let sql = format!(
-        "SELECT {MESH_COLUMNS} FROM meshes m JOIN uploads u ON u.id = m.upload_id \
-         WHERE m.owner = ? AND {} LIMIT ?",
-        b.sql("m.seq", "?")
-    );
-    let rows = sqlx::query(&sql)
-        .bind(owner.as_str())
-        .bind(b.after)
-        .bind(b.size + 1)
-        .fetch_all(&state.db.read)
-        .await?;
+    let rows = state.db.list_meshes(owner.as_str(), b.page()).await?;
     let rows = rows
-        .iter()
-        .map(|r| Ok((r.try_get::<i64, _>("seq")?, mesh_of(r)?)))
+        .into_iter()
+        .map(|r| Ok((r.seq, mesh_of(r)?)))
         .collect::<Result<Vec<_>, sqlx::Error>>()?;
     Ok(axum::Json(page_of(rows, b.size)))
 }
@@ -306,21 +273,16 @@ pub async fn mesh_content(
     owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let row = sqlx::query(
-        "SELECT u.content_type, u.bytes FROM meshes m JOIN uploads u ON u.id = m.upload_id \
-         WHERE m.id = ? AND m.owner = ?",
-    )
-    .bind(&id)
-    .bind(owner.as_str())
-    .fetch_optional(&state.db.read)
-    .await?
-    .ok_or_else(|| ApiError::not_found("mesh", &id))?;
-    let stored: String = row.try_get("content_type")?;
+    let (stored, bytes) = state
+        .db
+        .mesh_content(owner.as_str(), &id)
+        .await?
+        .ok_or_else(|| ApiError::not_found("mesh", &id))?;
     let content_type = MESH_TYPES
         .into_iter()
         .find(|t| *t == stored)
         .ok_or_else(|| ApiError::internal(&format!("mesh {id} is stored as `{stored}`")))?;
-    Ok(binary(content_type, row.try_get("bytes")?))
+    Ok(binary(content_type, bytes))
 }
 
 /// Delete a mesh (refused while a queued or running job uses it).
@@ -341,35 +303,14 @@ pub async fn delete_mesh(
     owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let mut tx = state.db.begin_immediate().await?;
-    let upload: Option<String> =
-        sqlx::query_scalar("SELECT upload_id FROM meshes WHERE id = ? AND owner = ?")
-            .bind(&id)
-            .bind(owner.as_str())
-            .fetch_optional(&mut *tx)
-            .await?;
-    let Some(upload) = upload else {
-        return Err(ApiError::not_found("mesh", &id));
-    };
-    let busy: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM jobs WHERE mesh_id = ? AND status IN ('queued', 'running')",
-    )
-    .bind(&id)
-    .fetch_one(&mut *tx)
-    .await?;
-    if busy > 0 {
-        return Err(ApiError::conflict(format!(
-            "mesh `{id}` is used by {busy} queued or running job(s); cancel them or wait"
-        )));
+    match state.db.delete_mesh(owner.as_str(), &id).await? {
+        Deleted::Yes => {}
+        Deleted::NotFound => return Err(ApiError::not_found("mesh", &id)),
+        Deleted::InUse(busy) => {
+            return Err(ApiError::conflict(format!(
+                "mesh `{id}` is used by {busy} queued or running job(s); cancel them or wait"
+            )));
+        }
     }
-    sqlx::query("DELETE FROM meshes WHERE id = ?")
-        .bind(&id)
-        .execute(&mut *tx)
-        .await?;
-    sqlx::query("DELETE FROM uploads WHERE id = ?")
-        .bind(&upload)
-        .execute(&mut *tx)
-        .await?;
-    tx.commit().await?;
     Ok(StatusCode::NO_CONTENT.into_response())
 }

@@ -51,8 +51,18 @@ pub fn routes() -> OpenApiRouter<AppState> {
 /// The whole application: routes, 404 fallback, body limit, request ids, tracing, metrics
 /// and the problem+json catch-all.
 pub fn router(state: AppState) -> axum::Router {
-    let (router, _) = routes().split_for_parts();
-    let router = router.merge(super::web::routes());
+    let router = if state.config.role.serves_api() {
+        let (router, _) = routes().split_for_parts();
+        router.merge(super::web::routes())
+    } else {
+        // A worker process: what a load balancer and Prometheus look at.
+        let (router, _) = OpenApiRouter::with_openapi(super::openapi::base())
+            .routes(routes!(system::healthz))
+            .routes(routes!(system::readyz))
+            .routes(routes!(system::metrics))
+            .split_for_parts();
+        router
+    };
     let limit = state.config.max_body_bytes;
     router
         .route_layer(middleware::from_fn(tag_route))
@@ -387,12 +397,12 @@ pub struct Bounds {
 }
 
 impl Bounds {
-    /// The SQL that keeps the rows after the token and sorts them, `after` the parameter
-    /// that [`Bounds::after`] binds: `seq > ? ORDER BY seq` for `seq`, `?`, oldest first.
-    pub fn sql(&self, column: &str, after: &str) -> String {
-        match self.order {
-            Order::Oldest => format!("{column} > {after} ORDER BY {column}"),
-            Order::Newest => format!("{column} < {after} ORDER BY {column} DESC"),
+    /// What the store fetches: one row more than the page, to tell whether another follows.
+    pub fn page(&self) -> crate::service::db::PageBounds {
+        crate::service::db::PageBounds {
+            after: self.after,
+            limit: self.size + 1,
+            newest_first: self.order == Order::Newest,
         }
     }
 }

@@ -5,8 +5,6 @@ use axum::extract::{FromRequest, Multipart, Path, Query, Request, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
-use sqlx::sqlite::SqliteRow;
-use sqlx::{Row, Sqlite, Transaction};
 use utoipa::{IntoParams, ToSchema};
 
 use super::meshes::{BinaryBody, check_name};
@@ -17,6 +15,9 @@ use crate::geometry::Frame;
 use crate::io::InputError;
 use crate::service::AppState;
 use crate::service::auth::Owner;
+use crate::service::db::resources::{
+    Appended, Deleted, NewFrame, NewSequence, NewUpload, SequenceRow,
+};
 use crate::service::db::{decode_points, encode_points, now_rfc3339, sha256_hex};
 use crate::service::problem::{ApiError, ApiResult, Problem};
 
@@ -133,50 +134,18 @@ struct Part {
     bytes: Vec<u8>,
 }
 
-async fn insert_upload(
-    tx: &mut Transaction<'static, Sqlite>,
-    owner: &str,
-    part: &Part,
-    now: &str,
-) -> Result<(String, String), sqlx::Error> {
-    let id = uuid::Uuid::new_v4().to_string();
-    let sha = sha256_hex(&part.bytes);
-    sqlx::query(
-        "INSERT INTO uploads (id, owner, content_type, sha256, size_bytes, bytes, created_at) \
-         VALUES (?, ?, ?, ?, ?, ?, ?)",
-    )
-    .bind(&id)
-    .bind(owner)
-    .bind(&part.content_type)
-    .bind(&sha)
-    .bind(part.bytes.len() as i64)
-    .bind(&part.bytes)
-    .bind(now)
-    .execute(&mut **tx)
-    .await?;
-    Ok((id, sha))
+/// What the store keeps of a part: its id, its hash and the bytes.
+fn upload_of(part: &Part) -> (String, String) {
+    (uuid::Uuid::new_v4().to_string(), sha256_hex(&part.bytes))
 }
 
-async fn insert_frame(
-    tx: &mut Transaction<'static, Sqlite>,
-    sequence_id: &str,
-    index: usize,
-    frame: &Frame,
-    upload_id: &str,
-) -> Result<(), sqlx::Error> {
-    sqlx::query(
-        "INSERT INTO frames (sequence_id, idx, time, point_count, points, upload_id) \
-         VALUES (?, ?, ?, ?, ?, ?)",
-    )
-    .bind(sequence_id)
-    .bind(index as i64)
-    .bind(frame.time)
-    .bind(frame.points.len() as i64)
-    .bind(encode_points(&frame.points))
-    .bind(upload_id)
-    .execute(&mut **tx)
-    .await?;
-    Ok(())
+fn frame_of<'a>(frame: &Frame, upload: &'a str) -> NewFrame<'a> {
+    NewFrame {
+        time: frame.time,
+        point_count: frame.points.len() as i64,
+        points: encode_points(&frame.points),
+        upload,
+    }
 }
 
 /// Whether a JSON sequence document holds no frame at all (a session to be streamed).
@@ -317,30 +286,45 @@ pub async fn create_sequence(
     check_name(&name, max_name)?;
     let id = uuid::Uuid::new_v4().to_string();
     let now = now_rfc3339();
-    let mut tx = state.db.begin_immediate().await?;
-    let mut upload_ids = Vec::with_capacity(parts.len());
-    for p in &parts {
-        upload_ids.push(insert_upload(&mut tx, owner.as_str(), p, &now).await?.0);
-    }
+    let ids: Vec<(String, String)> = parts.iter().map(upload_of).collect();
+    let uploads: Vec<NewUpload> = parts
+        .iter()
+        .zip(&ids)
+        .map(|(p, (id, sha))| NewUpload {
+            id,
+            content_type: &p.content_type,
+            sha256: sha,
+            bytes: &p.bytes,
+        })
+        .collect();
     // JSON: one upload for the document and all its frames; multipart: one per part.
-    let document = if json { upload_ids.first() } else { None };
-    sqlx::query(
-        "INSERT INTO sequences (id, owner, name, frame_count, upload_id, created_at) \
-         VALUES (?, ?, ?, ?, ?, ?)",
-    )
-    .bind(&id)
-    .bind(owner.as_str())
-    .bind(&name)
-    .bind(frames.len() as i64)
-    .bind(document)
-    .bind(&now)
-    .execute(&mut *tx)
-    .await?;
-    for (i, f) in frames.iter().enumerate() {
-        let upload = document.or(upload_ids.get(i));
-        insert_frame(&mut tx, &id, i, f, upload.map_or("", |u| u.as_str())).await?;
-    }
-    tx.commit().await?;
+    let document = if json {
+        ids.first().map(|u| u.0.as_str())
+    } else {
+        None
+    };
+    let stored: Vec<NewFrame> = frames
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            frame_of(
+                f,
+                document.or(ids.get(i).map(|u| u.0.as_str())).unwrap_or(""),
+            )
+        })
+        .collect();
+    state
+        .db
+        .insert_sequence(&NewSequence {
+            id: &id,
+            owner: owner.as_str(),
+            name: name.as_deref(),
+            uploads: &uploads,
+            document,
+            frames: &stored,
+            created_at: &now,
+        })
+        .await?;
     let doc = find_sequence(&state, owner.as_str(), &id)
         .await?
         .ok_or_else(|| ApiError::internal(&"a sequence vanished after its insert"))?;
@@ -436,33 +420,37 @@ pub async fn append_frame(
         }
     }
     let now = now_rfc3339();
-    let mut tx = state.db.begin_immediate().await?;
-    let current: Option<i64> =
-        sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ? AND owner = ?")
-            .bind(&id)
-            .bind(owner.as_str())
-            .fetch_optional(&mut *tx)
-            .await?;
-    match current {
-        None => return Err(ApiError::not_found("sequence", &id)),
-        Some(c) if c as usize != count => {
-            return Err(ApiError::conflict(
-                "another frame was appended to this sequence at the same moment; retry",
-            ));
-        }
-        Some(_) => {}
-    }
     let part = Part {
         content_type: kind.to_string(),
         bytes,
     };
-    let (upload_id, sha) = insert_upload(&mut tx, owner.as_str(), &part, &now).await?;
-    insert_frame(&mut tx, &id, count, &frame, &upload_id).await?;
-    sqlx::query("UPDATE sequences SET frame_count = frame_count + 1 WHERE id = ?")
-        .bind(&id)
-        .execute(&mut *tx)
+    let (upload_id, sha) = upload_of(&part);
+    let upload = NewUpload {
+        id: &upload_id,
+        content_type: &part.content_type,
+        sha256: &sha,
+        bytes: &part.bytes,
+    };
+    let appended = state
+        .db
+        .append_frame(
+            owner.as_str(),
+            &id,
+            count as i64,
+            &upload,
+            &frame_of(&frame, &upload_id),
+            &now,
+        )
         .await?;
-    tx.commit().await?;
+    match appended {
+        Appended::Yes(_) => {}
+        Appended::NotFound => return Err(ApiError::not_found("sequence", &id)),
+        Appended::Raced => {
+            return Err(ApiError::conflict(
+                "another frame was appended to this sequence at the same moment; retry",
+            ));
+        }
+    }
     let doc = FrameAppended {
         sequence_id: id.clone(),
         index: count,
@@ -480,66 +468,40 @@ pub async fn append_frame(
 
 /// `(frame_count, last frame's time)` of a sequence, or 404.
 async fn sequence_tail(state: &AppState, owner: &str, id: &str) -> ApiResult<(usize, Option<f64>)> {
-    let count: Option<i64> =
-        sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ? AND owner = ?")
-            .bind(id)
-            .bind(owner)
-            .fetch_optional(&state.db.read)
-            .await?;
-    let Some(count) = count else {
+    let Some(count) = state.db.frame_count(owner, id).await? else {
         return Err(ApiError::not_found("sequence", id));
     };
-    let last: Option<f64> = sqlx::query_scalar(
-        "SELECT time FROM frames WHERE sequence_id = ? ORDER BY idx DESC LIMIT 1",
-    )
-    .bind(id)
-    .fetch_optional(&state.db.read)
-    .await?;
+    let last = state.db.last_frame_time(id).await?;
     Ok((count as usize, last))
 }
 
-fn sequence_head(row: &SqliteRow) -> Result<(i64, SequenceDoc), sqlx::Error> {
-    Ok((
-        row.try_get("seq")?,
+fn sequence_head(row: SequenceRow) -> (i64, SequenceDoc) {
+    (
+        row.seq,
         SequenceDoc {
-            id: row.try_get("id")?,
-            name: row.try_get("name")?,
-            frame_count: row.try_get::<i64, _>("frame_count")? as usize,
+            id: row.id,
+            name: row.name,
+            frame_count: row.frame_count as usize,
             point_counts: Vec::new(),
             times: Vec::new(),
-            created_at: row.try_get("created_at")?,
+            created_at: row.created_at,
             uploads: Vec::new(),
         },
-    ))
+    )
 }
 
 async fn fill_sequence(state: &AppState, doc: &mut SequenceDoc) -> Result<(), sqlx::Error> {
-    let rows =
-        sqlx::query("SELECT point_count, time FROM frames WHERE sequence_id = ? ORDER BY idx")
-            .bind(&doc.id)
-            .fetch_all(&state.db.read)
-            .await?;
-    for r in &rows {
-        doc.point_counts
-            .push(r.try_get::<i64, _>("point_count")? as usize);
-        doc.times.push(r.try_get("time")?);
+    for f in state.db.frame_heads(&doc.id).await? {
+        doc.point_counts.push(f.point_count as usize);
+        doc.times.push(f.time);
     }
-    let uploads = sqlx::query(
-        "SELECT u.id, u.content_type, u.size_bytes, u.sha256, u.created_at FROM uploads u \
-         WHERE u.id IN (SELECT upload_id FROM frames WHERE sequence_id = ?1) \
-            OR u.id = (SELECT upload_id FROM sequences WHERE id = ?1) \
-         ORDER BY u.rowid",
-    )
-    .bind(&doc.id)
-    .fetch_all(&state.db.read)
-    .await?;
-    for u in &uploads {
+    for u in state.db.sequence_uploads(&doc.id).await? {
         doc.uploads.push(UploadDoc {
-            id: u.try_get("id")?,
-            content_type: u.try_get("content_type")?,
-            size_bytes: u.try_get("size_bytes")?,
-            sha256: u.try_get("sha256")?,
-            created_at: u.try_get("created_at")?,
+            id: u.id,
+            content_type: u.content_type,
+            size_bytes: u.size_bytes,
+            sha256: u.sha256,
+            created_at: u.created_at,
         });
     }
     Ok(())
@@ -551,17 +513,10 @@ pub async fn find_sequence(
     owner: &str,
     id: &str,
 ) -> ApiResult<Option<SequenceDoc>> {
-    let row = sqlx::query(
-        "SELECT seq, id, name, frame_count, created_at FROM sequences WHERE id = ? AND owner = ?",
-    )
-    .bind(id)
-    .bind(owner)
-    .fetch_optional(&state.db.read)
-    .await?;
-    let Some(row) = row else {
+    let Some(row) = state.db.find_sequence(owner, id).await? else {
         return Ok(None);
     };
-    let (_, mut doc) = sequence_head(&row)?;
+    let (_, mut doc) = sequence_head(row);
     fill_sequence(state, &mut doc).await?;
     Ok(Some(doc))
 }
@@ -585,21 +540,8 @@ pub async fn list_sequences(
     Query(q): Query<PageQuery>,
 ) -> ApiResult<axum::Json<Page<SequenceDoc>>> {
     let b = q.bounds()?;
-    let sql = format!(
-        "SELECT seq, id, name, frame_count, created_at FROM sequences \
-         WHERE owner = ? AND {} LIMIT ?",
-        b.sql("seq", "?")
-    );
-    let rows = sqlx::query(&sql)
-        .bind(owner.as_str())
-        .bind(b.after)
-        .bind(b.size + 1)
-        .fetch_all(&state.db.read)
-        .await?;
-    let mut items = rows
-        .iter()
-        .map(sequence_head)
-        .collect::<Result<Vec<_>, sqlx::Error>>()?;
+    let rows = state.db.list_sequences(owner.as_str(), b.page()).await?;
+    let mut items: Vec<_> = rows.into_iter().map(sequence_head).collect();
     for (_, doc) in items.iter_mut().take(b.size as usize) {
         fill_sequence(&state, doc).await?;
     }
@@ -668,22 +610,12 @@ pub async fn get_frame(
     Path((id, index)): Path<(String, u32)>,
     headers: axum::http::HeaderMap,
 ) -> ApiResult<Response> {
-    let row = sqlx::query(
-        "SELECT f.time, f.points FROM frames f JOIN sequences s ON s.id = f.sequence_id \
-         WHERE s.id = ? AND s.owner = ? AND f.idx = ?",
-    )
-    .bind(&id)
-    .bind(owner.as_str())
-    .bind(i64::from(index))
-    .fetch_optional(&state.db.read)
-    .await?;
-    let Some(row) = row else {
-        let frames: Option<i64> =
-            sqlx::query_scalar("SELECT frame_count FROM sequences WHERE id = ? AND owner = ?")
-                .bind(&id)
-                .bind(owner.as_str())
-                .fetch_optional(&state.db.read)
-                .await?;
+    let row = state
+        .db
+        .stored_frame(owner.as_str(), &id, i64::from(index))
+        .await?;
+    let Some((time, points)) = row else {
+        let frames = state.db.frame_count(owner.as_str(), &id).await?;
         return Err(match frames {
             None => ApiError::not_found("sequence", &id),
             Some(n) => ApiError::new(
@@ -693,8 +625,6 @@ pub async fn get_frame(
             ),
         });
     };
-    let time: f64 = row.try_get("time")?;
-    let points: Vec<u8> = row.try_get("points")?;
     let corrupt = || {
         ApiError::internal(&format!(
             "corrupt points blob for sequence {id} frame {index}"
@@ -746,48 +676,14 @@ pub async fn delete_sequence(
     owner: Owner,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let mut tx = state.db.begin_immediate().await?;
-    let exists: Option<i64> =
-        sqlx::query_scalar("SELECT seq FROM sequences WHERE id = ? AND owner = ?")
-            .bind(&id)
-            .bind(owner.as_str())
-            .fetch_optional(&mut *tx)
-            .await?;
-    if exists.is_none() {
-        return Err(ApiError::not_found("sequence", &id));
+    match state.db.delete_sequence(owner.as_str(), &id).await? {
+        Deleted::Yes => {}
+        Deleted::NotFound => return Err(ApiError::not_found("sequence", &id)),
+        Deleted::InUse(busy) => {
+            return Err(ApiError::conflict(format!(
+                "sequence `{id}` is used by {busy} queued or running job(s); cancel them or wait"
+            )));
+        }
     }
-    let busy: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM jobs WHERE sequence_id = ? AND status IN ('queued', 'running')",
-    )
-    .bind(&id)
-    .fetch_one(&mut *tx)
-    .await?;
-    if busy > 0 {
-        return Err(ApiError::conflict(format!(
-            "sequence `{id}` is used by {busy} queued or running job(s); cancel them or wait"
-        )));
-    }
-    let uploads: Vec<String> = sqlx::query_scalar(
-        "SELECT upload_id FROM frames WHERE sequence_id = ?1 \
-         UNION SELECT upload_id FROM sequences WHERE id = ?1 AND upload_id IS NOT NULL",
-    )
-    .bind(&id)
-    .fetch_all(&mut *tx)
-    .await?;
-    sqlx::query("DELETE FROM frames WHERE sequence_id = ?")
-        .bind(&id)
-        .execute(&mut *tx)
-        .await?;
-    sqlx::query("DELETE FROM sequences WHERE id = ?")
-        .bind(&id)
-        .execute(&mut *tx)
-        .await?;
-    for u in uploads {
-        sqlx::query("DELETE FROM uploads WHERE id = ?")
-            .bind(&u)
-            .execute(&mut *tx)
-            .await?;
-    }
-    tx.commit().await?;
     Ok(StatusCode::NO_CONTENT.into_response())
 }

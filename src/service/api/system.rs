@@ -16,6 +16,9 @@ use crate::service::problem::{ApiError, ApiResult, Problem};
 pub struct Health {
     /// `ok`.
     pub status: String,
+    /// The store's engine, `sqlite` or `postgres` (`/readyz` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub engine: Option<String>,
 }
 
 /// The process is up.
@@ -28,6 +31,7 @@ pub struct Health {
 pub async fn healthz() -> axum::Json<Health> {
     axum::Json(Health {
         status: "ok".into(),
+        engine: None,
     })
 }
 
@@ -45,6 +49,7 @@ pub async fn readyz(State(state): State<AppState>) -> ApiResult<axum::Json<Healt
     match state.db.migrations_applied().await {
         Ok(true) => Ok(axum::Json(Health {
             status: "ok".into(),
+            engine: Some(state.db.engine().as_str().into()),
         })),
         Ok(false) => Err(ApiError::unavailable("database migrations are not applied")),
         Err(e) => {
@@ -65,10 +70,7 @@ pub async fn readyz(State(state): State<AppState>) -> ApiResult<axum::Json<Healt
     )
 )]
 pub async fn metrics(State(state): State<AppState>) -> ApiResult<Response> {
-    let rows: Vec<(String, i64)> =
-        sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status")
-            .fetch_all(&state.db.read)
-            .await?;
+    let rows = state.db.job_counts().await?;
     let by_status = JobStatus::ALL
         .iter()
         .map(|s| {
@@ -79,7 +81,18 @@ pub async fn metrics(State(state): State<AppState>) -> ApiResult<Response> {
             (s.as_str().to_string(), n)
         })
         .collect();
-    let text = state.metrics.render(&JobCounts { by_status });
+    let workers = if state.config.role.runs_workers() {
+        state.config.workers
+    } else {
+        0
+    };
+    let text = state.metrics.render(&JobCounts {
+        by_status,
+        role: state.config.role.as_str(),
+        engine: state.db.engine().as_str(),
+        workers,
+        running_here: state.running.lock().map_or(0, |m| m.len()),
+    });
     let mut r = (StatusCode::OK, text).into_response();
     r.headers_mut().insert(
         header::CONTENT_TYPE,
