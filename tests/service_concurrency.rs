@@ -1,5 +1,8 @@
 //! Twenty jobs submitted at once against two workers all succeed, and no job runs twice:
 //! the solver runs are counted in the store, not the status rows (issue 4, done-when 3).
+//! Concurrent retries of one idempotent submission make one job, and concurrent
+//! submissions of one key stop at its queue cap (on PostgreSQL, across connections that
+//! do not share a write lock).
 
 mod common;
 
@@ -53,5 +56,58 @@ async fn twenty_jobs_on_two_workers_each_run_once() {
     }
     assert!(metrics.contains(want), "{metrics}");
     assert!(metrics.contains("rigidity_queue_depth 0"));
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn concurrent_retries_make_one_job_and_the_cap_holds() {
+    let s = TestServer::start(|c| {
+        c.workers = 1;
+        c.job_limits.max_queued_per_key = 5;
+    })
+    .await;
+    let data = cylinder_data(Some(4));
+    let (c, b) = (&s.client, s.base.as_str());
+    let mesh_id = upload_mesh(c, b, &data).await;
+    let seq_id = upload_sequence(c, b, &data.frames).await;
+    // Keep the worker busy so that nothing leaves the queue meanwhile.
+    let busy = submit(c, b, &mesh_id, &seq_id, slow_params()).await;
+    let busy = busy["id"].as_str().unwrap().to_string();
+    wait_job(c, b, &busy, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    })
+    .await;
+
+    let body = json!({"mesh_id": mesh_id, "sequence_id": seq_id, "params": quick_params()});
+    let retries = (0..8).map(|_| {
+        c.post(s.url("/v1/jobs"))
+            .header("idempotency-key", "one-submission")
+            .json(&body)
+            .send()
+    });
+    let mut ids = Vec::new();
+    for r in futures_util::future::join_all(retries).await {
+        let r = r.unwrap();
+        assert_eq!(r.status().as_u16(), 202);
+        let j: serde_json::Value = r.json().await.unwrap();
+        ids.push(j["id"].as_str().unwrap().to_string());
+    }
+    ids.dedup();
+    assert_eq!(ids.len(), 1, "retries made several jobs: {ids:?}");
+
+    // Four places are left under the cap of 5; twelve submissions race for them.
+    let racing = (0..12).map(|_| c.post(s.url("/v1/jobs")).json(&body).send());
+    let mut accepted = 0;
+    for r in futures_util::future::join_all(racing).await {
+        match r.unwrap().status().as_u16() {
+            202 => accepted += 1,
+            429 => {}
+            other => panic!("unexpected status {other}"),
+        }
+    }
+    assert_eq!(accepted, 4, "the queue cap of 5 let {accepted} of 4 in");
+    let queued: serde_json::Value = s.get_json("/v1/jobs?status=queued").await;
+    assert_eq!(queued["items"].as_array().unwrap().len(), 5);
+    s.server.state().signal_cancel(&busy);
     s.shutdown().await;
 }
