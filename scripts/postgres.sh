@@ -4,6 +4,7 @@
 # when missing), trust authentication on 127.0.0.1 only.
 #
 #   scripts/postgres.sh start DIR   starts it, prints its URL: postgres://rigidity@127.0.0.1:PORT/postgres
+#                                   (again on a stopped DIR: the same data, the same port)
 #   scripts/postgres.sh stop DIR    stops it (the data stay in DIR)
 #
 # Needs Debian's `postgresql` package (`.ci/run` installs it when missing).
@@ -27,9 +28,14 @@ case "$cmd" in
     mkdir -p "$dir"
     dir=$(cd "$dir" && pwd)
     [ "$(id -u)" -eq 0 ] && chown rigidity-pg "$dir"
-    port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-    "${run[@]}" "$bin/initdb" -D "$dir/data" -U rigidity --auth=trust -E UTF8 --locale=C \
-      >"$dir/initdb.log" 2>&1 || { cat "$dir/initdb.log" >&2; exit 1; }
+    if [ -f "$dir/port" ]; then
+      port=$(cat "$dir/port")
+    else
+      port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+      "${run[@]}" "$bin/initdb" -D "$dir/data" -U rigidity --auth=trust -E UTF8 --locale=C \
+        >"$dir/initdb.log" 2>&1 || { cat "$dir/initdb.log" >&2; exit 1; }
+      echo "$port" >"$dir/port"
+    fi
     # fsync off: a test server loses nothing it needs on a crash of the machine.
     "${run[@]}" "$bin/pg_ctl" -D "$dir/data" -l "$dir/server.log" -w -t 60 \
       -o "-p $port -k $dir -c listen_addresses=127.0.0.1 -c fsync=off -c max_connections=400" \

@@ -145,11 +145,12 @@ async fn one_api_three_workers_and_five_killed_workers() {
     });
     let mesh_glb = rigidity::io::skinned::write_mesh_glb(&data.mesh);
     let mesh = upload_mesh(&client, b, &data).await;
-    let mut sequences = Vec::new();
+    let (mut sequences, mut sequence_bodies) = (Vec::new(), Vec::new());
     for frames in [3, 6, 10] {
         let body = sequence_json("cylinder", &data.frames[..frames]);
         let id = upload_sequence(&client, b, &data.frames[..frames]).await;
         sequences.push((id, sha256_hex(&body)));
+        sequence_bodies.push(body);
     }
     let quick = json!({"clusters": 3, "window": 1, "max_iterations": 5, "seed": 1});
     let longer =
@@ -227,6 +228,10 @@ async fn one_api_three_workers_and_five_killed_workers() {
             .fetch_one(&store)
             .await
             .unwrap();
+    let uploads: Vec<(String, Vec<u8>)> = sqlx::query_as("SELECT sha256, bytes FROM uploads")
+        .fetch_all(&store)
+        .await
+        .unwrap();
     store.close().await;
     assert!(
         statuses.iter().all(|(_, s)| s == "succeeded"),
@@ -239,7 +244,17 @@ async fn one_api_three_workers_and_five_killed_workers() {
         "each kill leaves the run it cut short unfinished: {unfinished}"
     );
 
-    // Uploads are what was sent; results are what was first served.
+    // The stored uploads are the bodies sent, byte for byte, and the API serves them so.
+    let mut sent: Vec<&[u8]> = sequence_bodies.iter().map(Vec::as_slice).collect();
+    sent.push(&mesh_glb);
+    assert_eq!(uploads.len(), sent.len());
+    for (sha, bytes) in &uploads {
+        assert!(
+            sent.contains(&bytes.as_slice()),
+            "an upload differs from every body sent"
+        );
+        assert_eq!(*sha, sha256_hex(bytes));
+    }
     let content = client.get(format!("{b}/v1/meshes/{mesh}/content"));
     let content = content.send().await.unwrap().bytes().await.unwrap();
     assert_eq!(content.as_ref(), mesh_glb.as_slice());
@@ -247,6 +262,7 @@ async fn one_api_three_workers_and_five_killed_workers() {
         let s: Value = json_of(client.get(format!("{b}/v1/sequences/{id}"))).await;
         assert_eq!(s["uploads"][0]["sha256"], sha.as_str(), "{s}");
     }
+    // Results are what was first served.
     assert_eq!(first_served.len(), JOBS);
     for (id, (result, glb)) in &first_served {
         let again = client.get(format!("{b}/v1/jobs/{id}/result"));

@@ -1,7 +1,8 @@
 //! Hardening of the service (issue 5): API keys and ownership, the queue cap per key, the
 //! wall-clock limit of a job, and a locked or full database answered 503 with
 //! `Retry-After` without losing or half-writing anything. Every test runs on both engines
-//! (`RIGIDITY_TEST_DATABASE`) but the full store, which caps a SQLite file's pages.
+//! (`RIGIDITY_TEST_DATABASE`) but the full store, which caps a SQLite file's pages, and the
+//! unreachable store, which stops a PostgreSQL server.
 
 mod common;
 
@@ -411,4 +412,60 @@ async fn full_database_answers_503_and_stays_consistent() {
     );
     pool.close().await;
     s.shutdown().await;
+}
+
+/// `scripts/postgres.sh` with `args`; its stdout.
+fn postgres_script(args: &[&std::ffi::OsStr]) -> String {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/postgres.sh");
+    let out = std::process::Command::new(script)
+        .args(args)
+        .output()
+        .expect("run scripts/postgres.sh");
+    assert!(out.status.success(), "{out:?}");
+    String::from_utf8(out.stdout).unwrap().trim().to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unreachable_postgres_answers_503_then_recovers() {
+    if !on_postgres() {
+        eprintln!(
+            "skipped: needs PostgreSQL (RIGIDITY_TEST_DATABASE), to stop a server of its own"
+        );
+        return;
+    }
+    // A server of this test's own, so that stopping it disturbs no other test.
+    let dir = tempfile::tempdir().unwrap();
+    let pg = dir.path().join("pg");
+    let url = postgres_script(&["start".as_ref(), pg.as_os_str()]);
+    let s = TestServer::start(|c| {
+        c.database = Database::Postgres(url.clone());
+        c.busy_timeout = Duration::from_millis(200);
+    })
+    .await;
+    let (c, b) = (&s.client, s.base.as_str());
+    let data = cylinder_data(Some(2));
+    let first = upload_mesh(c, b, &data).await;
+    let before = s.get_json(&format!("/v1/meshes/{first}")).await;
+    let glb = write_mesh_glb(&data.mesh);
+
+    postgres_script(&["stop".as_ref(), pg.as_os_str()]);
+    let r = s.post("/v1/meshes", "model/gltf-binary", glb.clone()).await;
+    assert!(r.headers().contains_key("retry-after"), "{:?}", r.headers());
+    assert_problem(r, 503).await;
+    assert_problem(s.get(&format!("/v1/meshes/{first}")).await, 503).await;
+    assert_eq!(s.get("/readyz").await.status().as_u16(), 503);
+    assert_eq!(s.get("/healthz").await.status().as_u16(), 200);
+
+    // The same server again: requests succeed, and what was stored before is intact.
+    assert_eq!(
+        postgres_script(&["start".as_ref(), pg.as_os_str()]),
+        url,
+        "restarted on its port"
+    );
+    let r = s.post("/v1/meshes", "model/gltf-binary", glb).await;
+    assert_eq!(r.status().as_u16(), 201);
+    assert_eq!(s.get_json(&format!("/v1/meshes/{first}")).await, before);
+    assert_eq!(s.get("/readyz").await.status().as_u16(), 200);
+    s.shutdown().await;
+    postgres_script(&["stop".as_ref(), pg.as_os_str()]);
 }

@@ -274,6 +274,10 @@ impl Db {
                         "lock_timeout",
                         opts.busy_timeout.as_millis().max(1).to_string(),
                     )]);
+                // No floor of 10 s as for SQLite's queue of writers: a server that cannot be
+                // reached (sqlx retries the connection until this passes) is answered 503
+                // within twice the busy timeout.
+                let acquire = (opts.busy_timeout * 2).max(Duration::from_secs(1));
                 let pool = PgPoolOptions::new()
                     .max_connections(POSTGRES_CONNECTIONS)
                     .acquire_timeout(acquire)
