@@ -1,8 +1,9 @@
 //! Twenty jobs submitted at once against two workers all succeed, and no job runs twice:
 //! the solver runs are counted in the store, not the status rows (issue 4, done-when 3).
 //! Concurrent retries of one idempotent submission make one job, and concurrent
-//! submissions of one key stop at its queue cap (on PostgreSQL, across connections that
-//! do not share a write lock).
+//! submissions of one key stop at its queue cap. On SQLite the one write connection
+//! serialises them anyway; the run on PostgreSQL (`RIGIDITY_TEST_DATABASE`), whose
+//! connections run side by side, is what tests the submission's lock.
 
 mod common;
 

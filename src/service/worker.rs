@@ -22,9 +22,7 @@ use tokio::sync::watch;
 use super::AppState;
 use super::api::jobs::cancelled_problem;
 use super::db::jobs::{ClaimRequest, Claimed, Finish, ResultFrame};
-use super::db::{
-    decode_points, encode_f32, encode_points, encode_vertex_ids, now_rfc3339, unix_now,
-};
+use super::db::{decode_points, encode_f32, encode_points, encode_vertex_ids, now_rfc3339};
 use super::problem::{ApiError, FieldError, Problem};
 use crate::geometry::Frame;
 use crate::io::result::ResultDocument;
@@ -66,7 +64,7 @@ fn problem_json(p: &Problem) -> String {
 
 /// Settles expired leases (cancelled, or out of attempts), then claims the oldest job.
 async fn claim(state: &AppState, owner: &str) -> Result<Option<Claim>, sqlx::Error> {
-    let now = unix_now();
+    let now = state.db.clock().await?;
     let max = i64::from(state.config.max_attempts);
     let abandoned = ApiError::new(
         StatusCode::INTERNAL_SERVER_ERROR,
@@ -421,7 +419,7 @@ async fn heartbeat(
             p.iteration as i64,
         )
     });
-    let lease_until = unix_now() + state.config.lease.as_secs_f64();
+    let lease_until = state.db.clock().await? + state.config.lease.as_secs_f64();
     state
         .db
         .heartbeat(id, owner, lease_until, (done, total, iteration))

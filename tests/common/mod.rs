@@ -83,12 +83,13 @@ impl TestServer {
         let dir = tempfile::tempdir().expect("temp dir");
         let db_path = dir.path().join("test.sqlite3");
         let database = test_database(&db_path).await;
-        let mut config = Config::new(database.clone());
+        let mut config = Config::new(database);
         config.workers = 1;
         config.threads = 2;
         config.progress_interval = Duration::from_millis(100);
         config.poll_interval = Duration::from_millis(100);
         adjust(&mut config);
+        let database = config.database.clone();
         let server = rigidity::service::start(config)
             .await
             .expect("server starts");

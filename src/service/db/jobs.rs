@@ -226,6 +226,23 @@ impl Listener {
 }
 
 impl Db {
+    /// Unix seconds now by the store's clock, which leases are measured by: the server's on
+    /// PostgreSQL (the processes that share it may run on machines whose clocks differ;
+    /// one ahead would take live leases for expired), this machine's on SQLite.
+    ///
+    /// # Errors
+    /// When the server cannot be reached.
+    pub async fn clock(&self) -> Result<f64, sqlx::Error> {
+        match &self.pools {
+            super::Pools::Sqlite { .. } => Ok(super::unix_now()),
+            super::Pools::Postgres(pool) => {
+                sqlx::query_scalar("SELECT EXTRACT(EPOCH FROM clock_timestamp())::float8")
+                    .fetch_one(pool)
+                    .await
+            }
+        }
+    }
+
     /// A [`Listener`] on a PostgreSQL store; `None` on SQLite, whose one process tells its
     /// workers in memory.
     ///
@@ -372,41 +389,41 @@ impl Db {
         now: &str,
     ) -> Result<Cancelled, sqlx::Error> {
         in_transaction!(self, |tx, engine| {
-            let queued = sqlx::query(
-                "UPDATE jobs SET status = 'cancelled', cancel_requested = 1, error = $1, \
-                 finished_at = $2 WHERE id = $3 AND owner = $4 AND status = 'queued'",
-            )
-            .bind(problem)
-            .bind(now)
+            // The row stays locked until the commit (PostgreSQL), so a worker cannot hand
+            // the job back to the queue, or finish it, between this read and the update.
+            let status: Option<String> = sqlx::query_scalar(&format!(
+                "SELECT status FROM jobs WHERE id = $1 AND owner = $2{}",
+                engine.row_lock(" FOR UPDATE")
+            ))
             .bind(id)
             .bind(owner)
-            .execute(&mut *tx)
+            .fetch_optional(&mut *tx)
             .await?;
-            let outcome = if queued.rows_affected() > 0 {
-                Cancelled::Now
-            } else {
-                let running = sqlx::query(
-                    "UPDATE jobs SET cancel_requested = 1 \
-                     WHERE id = $1 AND owner = $2 AND status = 'running'",
-                )
-                .bind(id)
-                .bind(owner)
-                .execute(&mut *tx)
-                .await?;
-                if running.rows_affected() > 0 {
+            let outcome = match status.as_deref() {
+                None => return Ok(Cancelled::NotFound),
+                Some("queued") => {
+                    sqlx::query(
+                        "UPDATE jobs SET status = 'cancelled', cancel_requested = 1, \
+                         error = $1, finished_at = $2 WHERE id = $3",
+                    )
+                    .bind(problem)
+                    .bind(now)
+                    .bind(id)
+                    .execute(&mut *tx)
+                    .await?;
+                    Cancelled::Now
+                }
+                Some("running") => {
+                    sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = $1")
+                        .bind(id)
+                        .execute(&mut *tx)
+                        .await?;
                     if engine == Engine::Postgres {
                         notify!(tx, CANCEL_CHANNEL, id);
                     }
                     Cancelled::Requested
-                } else {
-                    let status: Option<String> =
-                        sqlx::query_scalar("SELECT status FROM jobs WHERE id = $1 AND owner = $2")
-                            .bind(id)
-                            .bind(owner)
-                            .fetch_optional(&mut *tx)
-                            .await?;
-                    return Ok(status.map_or(Cancelled::NotFound, Cancelled::Finished));
                 }
+                Some(done) => return Ok(Cancelled::Finished(done.to_string())),
             };
             tx.commit().await?;
             Ok(outcome)

@@ -352,7 +352,16 @@ impl Db {
     pub async fn migrate(&self) -> Result<(), sqlx::migrate::MigrateError> {
         match &self.pools {
             Pools::Sqlite { write, .. } => SQLITE_MIGRATOR.run(write).await,
-            Pools::Postgres(pool) => POSTGRES_MIGRATOR.run(pool).await,
+            Pools::Postgres(pool) => {
+                // On a connection of its own without the pool's `lock_timeout`: processes
+                // starting together wait for the one that migrates (sqlx's advisory lock),
+                // however long it takes.
+                let mut conn = pool.acquire().await?.detach();
+                sqlx::query("SET lock_timeout = 0")
+                    .execute(&mut conn)
+                    .await?;
+                POSTGRES_MIGRATOR.run(&mut conn).await
+            }
         }
     }
 
