@@ -452,6 +452,22 @@ async fn idempotent_resubmission() {
     assert_eq!(again.status().as_u16(), 202);
     let again: Value = again.json().await.unwrap();
     assert_eq!(first["id"], again["id"], "same key and body: same job");
+    // The same request written otherwise (key order, spacing) is the same request.
+    let respelled = format!(
+        r#"{{ "params": {{"seed": 1, "max_iterations": 5, "window": 1, "clusters": 3}},
+              "sequence_id": "{seq_id}", "mesh_id": "{mesh_id}" }}"#
+    );
+    let r = c
+        .post(s.url("/v1/jobs"))
+        .header("idempotency-key", "key-1")
+        .header("content-type", "application/json")
+        .body(respelled)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    assert_eq!(r.headers()["idempotent-replayed"], "true");
+    assert_eq!(r.json::<Value>().await.unwrap()["id"], first["id"]);
 
     let mut other = body.clone();
     other["params"]["clusters"] = json!(2);

@@ -208,6 +208,47 @@ async fn job_or_404(state: &AppState, owner: &Owner, id: &str) -> ApiResult<JobD
         .ok_or_else(|| ApiError::not_found("job", id))
 }
 
+/// What tells a retry from another request under one `Idempotency-Key`: the SHA-256 of
+/// the body as the client sent it, with object keys sorted and no whitespace. It is taken
+/// before the server fills in defaults, so a retry after an upgrade that changed a default
+/// is still the same request.
+fn request_hash(body: &[u8]) -> ApiResult<String> {
+    fn canonical(v: &serde_json::Value, out: &mut String) {
+        match v {
+            serde_json::Value::Object(map) => {
+                let mut entries: Vec<_> = map.iter().collect();
+                entries.sort_by(|a, b| a.0.cmp(b.0));
+                out.push('{');
+                for (i, (k, v)) in entries.into_iter().enumerate() {
+                    if i > 0 {
+                        out.push(',');
+                    }
+                    out.push_str(&serde_json::Value::from(k.as_str()).to_string());
+                    out.push(':');
+                    canonical(v, out);
+                }
+                out.push('}');
+            }
+            serde_json::Value::Array(items) => {
+                out.push('[');
+                for (i, v) in items.iter().enumerate() {
+                    if i > 0 {
+                        out.push(',');
+                    }
+                    canonical(v, out);
+                }
+                out.push(']');
+            }
+            scalar => out.push_str(&scalar.to_string()),
+        }
+    }
+    let value: serde_json::Value =
+        serde_json::from_slice(body).map_err(|e| ApiError::bad_request(e.to_string()))?;
+    let mut text = String::new();
+    canonical(&value, &mut text);
+    Ok(sha256_hex(text.as_bytes()))
+}
+
 /// Longest `Idempotency-Key` accepted.
 const MAX_IDEMPOTENCY_KEY: usize = 255;
 
@@ -354,11 +395,7 @@ pub async fn create_job(
         return Err(ApiError::invalid(format!("params.{field}"), message));
     }
     let params = serde_json::to_string(&solver_params).map_err(|e| ApiError::internal(&e))?;
-    let hash = sha256_hex(
-        serde_json::to_string(&(&request.mesh_id, &request.sequence_id, &params))
-            .unwrap_or_default()
-            .as_bytes(),
-    );
+    let hash = request_hash(&body)?;
     let id = uuid::Uuid::new_v4().to_string();
     let max_queued = state.config.job_limits.max_queued_per_key;
     let submitted = state
@@ -764,4 +801,23 @@ pub async fn skinned_glb(
     let glb =
         glb.ok_or_else(|| ApiError::internal(&format!("job {id} succeeded without a GLB")))?;
     Ok(binary("model/gltf-binary", glb))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_request_hash_is_of_the_body_as_sent_not_of_the_defaults() {
+        let a = br#"{"mesh_id": "m", "sequence_id": "s", "params": {"clusters": 3, "seed": 1}}"#;
+        let reordered = br#"{"params":{"seed":1,"clusters":3},"sequence_id":"s","mesh_id":"m"}"#;
+        assert_eq!(request_hash(a).unwrap(), request_hash(reordered).unwrap());
+        let other =
+            br#"{"mesh_id": "m", "sequence_id": "s", "params": {"clusters": 2, "seed": 1}}"#;
+        assert_ne!(request_hash(a).unwrap(), request_hash(other).unwrap());
+        // Stating a default is another body: the hash never sees the server's defaults.
+        let stated = br#"{"mesh_id": "m", "sequence_id": "s", "params": {"clusters": 3, "seed": 1,
+                         "window": 3}}"#;
+        assert_ne!(request_hash(a).unwrap(), request_hash(stated).unwrap());
+    }
 }
