@@ -11,8 +11,7 @@
 mod common;
 
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -39,26 +38,21 @@ impl Drop for Proc {
 }
 
 fn spawn(url: &str, role: &str) -> Proc {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rigidity"))
-        .args(["serve", "--bind", "127.0.0.1:0", "--role", role])
-        .args(["--workers", "1", "--threads", "1"])
+    let (child, base) = spawn_serve(&[
+        "--role",
+        role,
+        "--workers",
+        "1",
+        "--threads",
+        "1",
         // A killed worker's job is claimed again 2 s later, by any worker.
-        .args(["--lease-seconds", "2", "--max-attempts", "10"])
-        .args(["--database", url])
-        .env("RIGIDITY_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn rigidity serve");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("read the listening line");
-    let base = line
-        .trim()
-        .strip_prefix("listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line: {line:?}"))
-        .to_string();
+        "--lease-seconds",
+        "2",
+        "--max-attempts",
+        "10",
+        "--database",
+        url,
+    ]);
     Proc { child, base }
 }
 

@@ -164,20 +164,8 @@ async fn openapi_can_be_protected_and_metrics_stay_open_by_default() {
 async fn read_owners(s: &TestServer) -> Vec<String> {
     let sql = "SELECT owner FROM meshes UNION SELECT owner FROM sequences \
                UNION SELECT owner FROM jobs UNION SELECT owner FROM uploads";
-    match &s.database {
-        Database::Sqlite(_) => {
-            let pool = read_pool(s).await;
-            let owners = sqlx::query_scalar(sql).fetch_all(&pool).await.unwrap();
-            pool.close().await;
-            owners
-        }
-        Database::Postgres(url) => {
-            let pool = sqlx::PgPool::connect(url).await.unwrap();
-            let owners = sqlx::query_scalar(sql).fetch_all(&pool).await.unwrap();
-            pool.close().await;
-            owners
-        }
-    }
+    let rows: Vec<(String,)> = read_store(&s.database, sql).await;
+    rows.into_iter().map(|(owner,)| owner).collect()
 }
 
 async fn read_pool(s: &TestServer) -> sqlx::SqlitePool {

@@ -5,8 +5,7 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::time::Duration;
 
 use common::*;
@@ -19,36 +18,16 @@ fn spawn_server(db: &Database) -> (Child, String) {
         Database::Sqlite(path) => path.display().to_string(),
         Database::Postgres(url) => url.clone(),
     };
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rigidity"))
-        .args([
-            "serve",
-            "--bind",
-            "127.0.0.1:0",
-            "--workers",
-            "1",
-            "--threads",
-            "2",
-            "--lease-seconds",
-            "3",
-        ])
-        .arg("--database")
-        .arg(database)
-        .env("RIGIDITY_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn rigidity serve");
-    let stdout = child.stdout.take().expect("stdout");
-    let mut line = String::new();
-    BufReader::new(stdout)
-        .read_line(&mut line)
-        .expect("read the listening line");
-    let url = line
-        .trim()
-        .strip_prefix("listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line: {line:?}"))
-        .to_string();
-    (child, url)
+    spawn_serve(&[
+        "--workers",
+        "1",
+        "--threads",
+        "2",
+        "--lease-seconds",
+        "3",
+        "--database",
+        &database,
+    ])
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -28,9 +28,6 @@ use crate::geometry::Frame;
 use crate::io::result::ResultDocument;
 use crate::solver::{Control, Observer, Progress, SolverError, SolverParams, solve};
 
-/// A claimed job.
-type Claim = Claimed;
-
 /// The worker loop: claim, run, repeat, until shutdown.
 pub async fn run(state: AppState, pool: Arc<ThreadPool>, index: usize) {
     let owner = format!("{}/{index}", uuid::Uuid::new_v4());
@@ -63,7 +60,7 @@ fn problem_json(p: &Problem) -> String {
 }
 
 /// Settles expired leases (cancelled, or out of attempts), then claims the oldest job.
-async fn claim(state: &AppState, owner: &str) -> Result<Option<Claim>, sqlx::Error> {
+async fn claim(state: &AppState, owner: &str) -> Result<Option<Claimed>, sqlx::Error> {
     let now = state.db.clock().await?;
     let max = i64::from(state.config.max_attempts);
     let abandoned = ApiError::new(
@@ -140,7 +137,7 @@ impl Observer for JobObserver {
     }
 }
 
-async fn load_inputs(state: &AppState, job: &Claim) -> Result<(Vec<u8>, Vec<Frame>), Problem> {
+async fn load_inputs(state: &AppState, job: &Claimed) -> Result<(Vec<u8>, Vec<Frame>), Problem> {
     let internal = |e: &dyn std::fmt::Display| ApiError::internal(e).into_problem();
     let mesh = state
         .db
@@ -269,7 +266,7 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 }
 
 /// Runs one claimed job to its end and records the outcome (when the lease is still ours).
-async fn execute(state: &AppState, pool: &Arc<ThreadPool>, owner: &str, job: Claim) {
+async fn execute(state: &AppState, pool: &Arc<ThreadPool>, owner: &str, job: Claimed) {
     let started = Instant::now();
     tracing::info!(job = %job.id, attempt = job.attempt, worker = %owner, "job started");
     let cancel = Arc::new(AtomicBool::new(false));
@@ -321,7 +318,7 @@ async fn supervise(
     state: &AppState,
     pool: &Arc<ThreadPool>,
     owner: &str,
-    job: &Claim,
+    job: &Claimed,
     mesh: Vec<u8>,
     frames: Vec<Frame>,
     params: SolverParams,
@@ -430,7 +427,7 @@ async fn heartbeat(
 async fn record(
     state: &AppState,
     owner: &str,
-    job: &Claim,
+    job: &Claimed,
     outcome: Outcome,
     stop: Stop,
 ) -> Result<bool, sqlx::Error> {

@@ -343,9 +343,14 @@ pub fn assert_valid_glb(name: &str, bytes: &[u8]) {
     );
 }
 
-/// Counts rows of `solver_runs` per job, read straight from the store.
-pub async fn solver_runs_per_job(database: &Database) -> Vec<(String, i64)> {
-    const SQL: &str = "SELECT job_id, COUNT(*) FROM solver_runs GROUP BY job_id ORDER BY job_id";
+/// Rows of `sql` read straight from the store, past the service (on either engine).
+pub async fn read_store<T>(database: &Database, sql: &str) -> Vec<T>
+where
+    T: for<'r> sqlx::FromRow<'r, sqlx::sqlite::SqliteRow>
+        + for<'r> sqlx::FromRow<'r, sqlx::postgres::PgRow>
+        + Send
+        + Unpin,
+{
     match database {
         Database::Sqlite(path) => {
             use sqlx::sqlite::SqliteConnectOptions;
@@ -354,21 +359,49 @@ pub async fn solver_runs_per_job(database: &Database) -> Vec<(String, i64)> {
             )
             .await
             .expect("open the database");
-            let rows = sqlx::query_as(SQL)
-                .fetch_all(&pool)
-                .await
-                .expect("read solver_runs");
+            let rows = sqlx::query_as(sql).fetch_all(&pool).await.expect(sql);
             pool.close().await;
             rows
         }
         Database::Postgres(url) => {
             let pool = sqlx::PgPool::connect(url).await.expect("connect");
-            let rows = sqlx::query_as(SQL)
-                .fetch_all(&pool)
-                .await
-                .expect("read solver_runs");
+            let rows = sqlx::query_as(sql).fetch_all(&pool).await.expect(sql);
             pool.close().await;
             rows
         }
     }
+}
+
+/// Counts rows of `solver_runs` per job, read straight from the store.
+pub async fn solver_runs_per_job(database: &Database) -> Vec<(String, i64)> {
+    read_store(
+        database,
+        "SELECT job_id, COUNT(*) FROM solver_runs GROUP BY job_id ORDER BY job_id",
+    )
+    .await
+}
+
+/// Starts `rigidity serve --bind 127.0.0.1:0` with `args` as a child process (logging
+/// warnings to this stderr); returns it and its base URL, read from its first line.
+pub fn spawn_serve(args: &[&str]) -> (std::process::Child, String) {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rigidity"))
+        .args(["serve", "--bind", "127.0.0.1:0"])
+        .args(args)
+        .env("RIGIDITY_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn rigidity serve");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("read the listening line");
+    let base = line
+        .trim()
+        .strip_prefix("listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line: {line:?}"))
+        .to_string();
+    (child, base)
 }
