@@ -254,16 +254,16 @@ impl<'a> HistoryScene<'a> {
 
 /// Re-estimates every active part's motion over the whole sequence from its vertices
 /// (`labels`), frame by frame as [`HistoryScene::fit`] does. Per frame the candidates are
-/// the motion the part had, the refits and the prediction, refined by ICP. The prediction is the motion chosen in the frame before, from the third
-/// frame on carried on at the speed it came with ([`RigidTransform::extrapolate`]). In the
-/// first frame the cheapest candidate is kept; later, of those that cost within
-/// [`TIED_EXCESS`] of the least (all of them in a frame without points), the one nearest
-/// to the prediction (mean squared distance of the vertices). The data cannot tell them
-/// apart, the motion before can: a part symmetric about its axis kept a turn about it
-/// that the online fit gave it in a window of frames (the noisy cylinder's top with
-/// `auto`: through `synth` files at seed 2 by 11° to 45° in frames 4–5, 8–9 and 15–16;
-/// in memory at seed 3 by 11.7° in the last frame, worst soft error 1.40 %, 0.86 %
-/// now). The part is also refitted from the motion of
+/// the motion the part had, the refits, and the motion chosen in the frame before, refined
+/// by ICP. In the first frame the cheapest candidate is kept; later, of those that cost
+/// within [`TIED_EXCESS`] of the least (all of them in a frame without points), the one
+/// nearest to the motion chosen in the frame before (mean squared distance of the
+/// vertices). The data cannot tell them apart, the motion before can: a part symmetric
+/// about its axis turns about it where no observation sees it, and the true motions have
+/// no such spin. (Nearest to the motion before carried on at its speed, a spin that a
+/// window of frames gave the part was carried on too: on the suite's surface capture,
+/// `auto`, seeds 1–3, the synthetic family failed in 4 solves of 9, none now.) The part
+/// is also refitted from the motion of
 /// each part that touches it along the surface, and a frame's candidate motions (the
 /// old one among them) are judged by the vertices' cost plus the observations left
 /// unexplained: each observation's squared distance (clipped) to the nearest vertex of
@@ -339,33 +339,26 @@ pub(crate) fn refit_parts(
         let margin = TIED_EXCESS * scale2 * vertices.len() as Real;
         let mut chosen: Vec<RigidTransform> = Vec::with_capacity(candidates.len());
         for (f, frame) in candidates.iter_mut().enumerate() {
-            // The frame before's motion, carried on at the speed it came with, and
-            // refined by ICP: the motion that a part symmetric about an axis keeps
-            // where the data cannot see it turn.
-            let predicted = match chosen.as_slice() {
-                [.., a, b] => Some(b.extrapolate(a)),
-                [b] => Some(*b),
-                [] => None,
-            };
+            // The motion chosen in the frame before, refined by ICP: the motion that a
+            // part symmetric about an axis keeps where the data cannot see it turn.
+            let before = chosen.last().copied();
             // Only where the cost sees what the part leaves uncovered: the vertices'
-            // cost alone is blind to a part sliding along the observed surface, and
-            // the prediction slid (the dancer at K=13, seeds 1–3: worst 2.38 / 1.00 /
-            // 2.42 % against 1.10 / 0.67 / 2.08 %).
+            // cost alone is blind to a part sliding along the observed surface.
             let targets = &scene.frames[f];
-            if let Some(t) = predicted
+            if let Some(t) = before
                 .filter(|_| !targets.points.is_empty())
                 .and_then(|p| best_fit(prob, &sample, targets, &[p], ICP_ITERATIONS))
             {
                 frame.push((total_at(f, &t), t));
             }
             let least = frame.iter().map(|c| c.0).fold(Real::INFINITY, Real::min);
-            let pick = match predicted.as_ref() {
+            let pick = match before.as_ref() {
                 // Of the candidates the data cannot tell apart, the one nearest to the
-                // prediction.
-                Some(prediction) => frame
+                // motion before.
+                Some(before) => frame
                     .iter()
                     .filter(|c| c.0 <= least + margin)
-                    .map(|c| (displacement(prob, &sample, prediction, &c.1), c))
+                    .map(|c| (displacement(prob, &sample, before, &c.1), c))
                     .filter(|(d, _)| !d.is_nan())
                     .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.0.total_cmp(&b.1.0)))
                     .map(|(_, c)| c.1),
@@ -1361,7 +1354,7 @@ fn trimmed_sum(mut values: Vec<Real>, trim: usize) -> Real {
 /// How much more than the least a candidate motion of a part may cost in a frame, per
 /// vertex and in units of the evidence scale² ([`HistoryScene::evidence_scale2`]), for
 /// [`refit_parts`] to count it as tied with the least: of tied candidates the one nearest
-/// to the frame before's motion carried on wins. At 0.1 ([`AMBIGUOUS_EXCESS`]) it took
+/// to the frame before's motion wins. At 0.1 ([`AMBIGUOUS_EXCESS`]) it took
 /// candidates that the data tells apart for ties: the arm's mean soft error with `auto`
 /// rose from 0.22 to 0.41 % (seed 1).
 const TIED_EXCESS: Real = 0.025;
