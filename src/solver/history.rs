@@ -66,7 +66,8 @@ const WEAK_EXCESS: Real = 0.1;
 /// alone: the two halves of a rigid foot (30 vertices each, ~10 observations a frame)
 /// carry each other 1.0 / 1.1 × limit² off. The weak side's bound is this over its
 /// observations, between [`WEAK_EXCESS`] and 1; the same bound absorbs a part of that size
-/// into another ([`plan_absorb`]).
+/// into another ([`plan_absorb`]). Fewer observations of its own than this, and a part's
+/// refit follows its touching parts ([`refit_parts`]).
 const FIT_NOISE_POINTS: Real = 10.0;
 /// Each side of a split needs at least this many vertices, and twice [`TINY_PART`] of the
 /// mesh (a small side fits its own motion to the samples: the dancer's foot in two).
@@ -262,8 +263,14 @@ impl<'a> HistoryScene<'a> {
 /// about its axis turns about it where no observation sees it, and the true motions have
 /// no such spin. (Nearest to the motion before carried on at its speed, a spin that a
 /// window of frames gave the part was carried on too: on the suite's surface capture,
-/// `auto`, seeds 1–3, the synthetic family failed in 4 solves of 9, none now.) The part
-/// is also refitted from the motion of
+/// `auto`, seeds 1–3, the synthetic family failed in 4 solves of 9, none now.) In a
+/// frame where no candidate puts the part on [`FIT_NOISE_POINTS`] observations of its
+/// own (within reach of its vertices and out of reach of every part settled before it:
+/// those not refitted, and those refitted earlier in this pass), the data cannot place
+/// it, and it follows the touching part whose motion since the frame before moves it
+/// least (in the first frame, the touching part's motion that costs least): a region no
+/// sensor sees moves with the parts it joins, not with a fit laid on another part's
+/// observations. The part is also refitted from the motion of
 /// each part that touches it along the surface, and a frame's candidate motions (the
 /// old one among them) are judged by the vertices' cost plus the observations left
 /// unexplained: each observation's squared distance (clipped) to the nearest vertex of
@@ -294,7 +301,8 @@ pub(crate) fn refit_parts(
     let frozen: Vec<Vec<RigidTransform>> = motion.iter().map(|m| m.to_vec()).collect();
     let refit_one = |part: usize,
                      frozen: &[Vec<RigidTransform>],
-                     nearest: &[Vec<(Real, usize, Real)>]|
+                     nearest: &[Vec<(Real, usize, Real)>],
+                     claimed: &[Vec<Real>]|
      -> Option<Vec<RigidTransform>> {
         let vertices = &members[part];
         if vertices.len() < MIN_SIDE {
@@ -302,49 +310,101 @@ pub(crate) fn refit_parts(
         }
         let of = |q: usize| -> Vec<RigidTransform> { frozen.iter().map(|m| m[q]).collect() };
         let old = of(part);
-        // Frame f's cost under `t`.
-        let total_at = |f: usize, t: &RigidTransform| -> Real {
+        // Frame f's cost under `t`, and the part's support there: the observations
+        // within reach of its vertices (the evidence scale, or the clip where that is
+        // nearer) that no part settled before it reaches.
+        let judge = |f: usize, t: &RigidTransform| -> (Real, usize) {
             let c: Real = scene.frame_costs(prob, vertices, f, t).iter().sum();
             let targets = &scene.frames[f];
             if targets.points.is_empty() {
-                return c;
+                return (c, 0);
             }
+            let reach2 = scale2.min(scene.clip2);
+            let mut support = 0;
             let uncovered: Real = scene
                 .observation_distances(&shapes[part], f, t)
                 .into_iter()
                 .zip(&nearest[f])
-                .map(|(d, &(d1, q1, d2))| d.min(if q1 == part { d2 } else { d1 }))
+                .zip(&claimed[f])
+                .map(|((d, &(d1, q1, d2)), &settled)| {
+                    if d < reach2 && settled >= reach2 {
+                        support += 1;
+                    }
+                    d.min(if q1 == part { d2 } else { d1 })
+                })
                 .sum();
-            c + uncovered
+            (c + uncovered, support)
         };
-        let total = |m: &[RigidTransform]| -> Vec<Real> {
+        let total_at = |f: usize, t: &RigidTransform| judge(f, t).0;
+        let total = |m: &[RigidTransform]| -> Vec<(Real, usize)> {
             (0..m.len())
                 .into_par_iter()
-                .map(|f| total_at(f, &m[f]))
+                .map(|f| judge(f, &m[f]))
                 .collect()
         };
         // Per frame, every candidate motion with its cost: the old one first.
-        let mut candidates: Vec<Vec<(Real, RigidTransform)>> = total(&old)
-            .into_iter()
-            .zip(&old)
-            .map(|(c, t)| vec![(c, *t)])
-            .collect();
+        let mut candidates: Vec<Vec<(Real, RigidTransform)>> = Vec::new();
+        let mut seen: Vec<usize> = Vec::new();
+        for ((c, n), t) in total(&old).into_iter().zip(&old) {
+            candidates.push(vec![(c, *t)]);
+            seen.push(n);
+        }
         for parent in std::iter::once(part).chain(adjacent[part].iter().copied()) {
             let new = scene.fit(prob, vertices, &of(parent));
-            for ((frame, t), c) in candidates.iter_mut().zip(&new).zip(total(&new)) {
+            for (((frame, s), t), (c, n)) in candidates
+                .iter_mut()
+                .zip(&mut seen)
+                .zip(&new)
+                .zip(total(&new))
+            {
                 frame.push((c, *t));
+                *s = (*s).max(n);
             }
         }
         let sample = fit_sample(vertices);
         let margin = TIED_EXCESS * scale2 * vertices.len() as Real;
         let mut chosen: Vec<RigidTransform> = Vec::with_capacity(candidates.len());
         for (f, frame) in candidates.iter_mut().enumerate() {
+            let before = chosen.last().copied();
+            let targets = &scene.frames[f];
+            if !targets.points.is_empty()
+                && (seen[f] as Real) < FIT_NOISE_POINTS
+                && !adjacent[part].is_empty()
+            {
+                // No motion tried puts the part on observations of its own: the data
+                // cannot place it, its touching parts carry it.
+                let carried: Vec<RigidTransform> = adjacent[part]
+                    .iter()
+                    .map(|&q| match (f.checked_sub(1), before) {
+                        (Some(b), Some(p)) => {
+                            frozen[f][q].compose(&frozen[b][q].inverse()).compose(&p)
+                        }
+                        _ => frozen[f][q],
+                    })
+                    .collect();
+                let pick = match before.as_ref() {
+                    Some(before) => carried
+                        .iter()
+                        .map(|t| (displacement(prob, &sample, before, t), t))
+                        .filter(|(d, _)| !d.is_nan())
+                        .min_by(|a, b| a.0.total_cmp(&b.0))
+                        .map(|(_, t)| *t),
+                    None => carried
+                        .iter()
+                        .map(|t| (total_at(f, t), t))
+                        .filter(|(c, _)| !c.is_nan())
+                        .min_by(|a, b| a.0.total_cmp(&b.0))
+                        .map(|(_, t)| *t),
+                };
+                if let Some(t) = pick {
+                    chosen.push(t);
+                    continue;
+                }
+            }
             // The motion chosen in the frame before, refined by ICP: the motion that a
             // part symmetric about an axis keeps where the data cannot see it turn.
-            let before = chosen.last().copied();
             // Only where the cost sees what the part leaves uncovered: the vertices'
             // cost alone is blind to a part sliding along the observed surface.
-            let targets = &scene.frames[f];
             if let Some(t) = before
                 .filter(|_| !targets.points.is_empty())
                 .and_then(|p| best_fit(prob, &sample, targets, &[p], ICP_ITERATIONS))
@@ -393,7 +453,27 @@ pub(crate) fn refit_parts(
         .filter(|&p| only.is_none_or(|o| o[p]))
         .collect();
     order.sort_by_key(|&p| (std::cmp::Reverse(members[p].len()), p));
+    // The parts whose motion is settled: those not refitted, then each part refitted.
+    let mut settled: Vec<usize> = parts
+        .iter()
+        .copied()
+        .filter(|p| !order.contains(p))
+        .collect();
     for part in order {
+        // Per frame and observation, the squared distance (clipped) to the nearest
+        // settled part's vertices.
+        let claimed: Vec<Vec<Real>> = (0..scene.frames.len())
+            .into_par_iter()
+            .map(|f| {
+                let mut best = vec![scene.clip2; scene.frames[f].points.len()];
+                for c in settled.iter().filter_map(|&q| columns[q].as_ref()) {
+                    for (b, &d) in best.iter_mut().zip(&c[f]) {
+                        *b = b.min(d);
+                    }
+                }
+                best
+            })
+            .collect();
         // Per frame and observation, as the parts are now: the squared distance
         // (clipped) to the nearest part's vertices, that part, and the distance to the
         // second nearest part's.
@@ -415,13 +495,14 @@ pub(crate) fn refit_parts(
                 best
             })
             .collect();
-        if let Some(chosen) = refit_one(part, &current, &nearest) {
+        if let Some(chosen) = refit_one(part, &current, &nearest, &claimed) {
             for (frame, t) in current.iter_mut().zip(chosen) {
                 frame[part] = t;
             }
             // A part refitted has vertices, so it has a column.
             columns[part] = Some(column(part, &current));
         }
+        settled.push(part);
     }
     settle_jumps(
         prob,
@@ -2324,6 +2405,60 @@ mod tests {
         let p = Vec3::new(1.0, 0.0, 0.7);
         for (f, t) in truth.iter().enumerate() {
             let error = (motion[f][0].apply(&p) - t.apply(&p)).norm();
+            assert!(error < 1e-6, "frame {f}: {error}");
+        }
+    }
+
+    #[test]
+    fn a_part_no_observation_sees_follows_the_part_it_touches() {
+        // The bent tube, its upper rings (part 1) seen in frames 0 and 1 only: in frames 2
+        // and 3 only the lower rings are observed. The motion found had the upper rings
+        // laid onto the lower rings' observations in those frames, where they cost
+        // nothing; no observation is the upper rings' own, so they keep their place on
+        // the lower rings as in frame 1.
+        let (x, triangles) = tube();
+        let (rings, motion, mut frames) = bent_tube(&x, 4);
+        for frame in &mut frames[2..] {
+            frame.points = frame.points[..54].to_vec();
+        }
+        let params = SolverParams {
+            clusters: Clusters::Count(2),
+            ..SolverParams::default()
+        };
+        let prob = problem(&x, &triangles, &frames, &params);
+        let model = initial_model(&prob, &mut ChaCha8Rng::seed_from_u64(1));
+        let limit = 0.01 * prob.diag;
+        let scene = HistoryScene::new(&prob, &[0, 1, 2, 3], 2.5 * limit);
+        let down = RigidTransform {
+            rotation: UnitQuaternion::identity(),
+            translation: Vec3::new(0.0, 0.0, -1.05),
+        };
+        let mut found = motion.clone();
+        for m in &mut found[2..] {
+            m[1] = down;
+        }
+        let upper: Vec<usize> = (54..x.len()).collect();
+        assert!(
+            scene
+                .frame_costs(&prob, &upper, 2, &down)
+                .iter()
+                .sum::<Real>()
+                < 1e-12,
+            "laid on the lower rings, the upper ones cost nothing"
+        );
+        refit_parts(
+            &prob,
+            &model,
+            &rings,
+            &scene,
+            &mut found.iter_mut().collect::<Vec<_>>(),
+            limit,
+            None,
+        );
+        let p = Vec3::new(1.0, 0.0, 1.4);
+        for f in 0..4 {
+            let want = motion[f.min(1)][1].apply(&p);
+            let error = (found[f][1].apply(&p) - want).norm();
             assert!(error < 1e-6, "frame {f}: {error}");
         }
     }
