@@ -181,7 +181,13 @@ impl RigidTransform {
     /// This transform carried on at the speed it came with from `before`, the transform
     /// of the step before: `self · before⁻¹ · self` (constant velocity).
     pub fn extrapolate(&self, before: &RigidTransform) -> Self {
-        self.compose(&before.inverse()).compose(self)
+        self.moved_with(before, self)
+    }
+
+    /// This transform moved on as another one went from `before` to `now`, its offset to
+    /// it kept: `now · before⁻¹ · self`.
+    pub fn moved_with(&self, before: &RigidTransform, now: &RigidTransform) -> Self {
+        now.compose(&before.inverse()).compose(self)
     }
 
     /// The transform halfway between this one and `other`: the rotation halfway along the

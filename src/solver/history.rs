@@ -238,7 +238,7 @@ impl<'a> HistoryScene<'a> {
         let mut before: Option<(RigidTransform, RigidTransform)> = None;
         for (targets, tp) in self.frames.iter().zip(parent) {
             let offset = match before {
-                Some((pp, sp)) => tp.compose(&pp.inverse()).compose(&sp),
+                Some((pp, sp)) => sp.moved_with(&pp, tp),
                 None => *tp,
             };
             let t = if targets.points.is_empty() {
@@ -301,8 +301,7 @@ pub(crate) fn refit_parts(
     let frozen: Vec<Vec<RigidTransform>> = motion.iter().map(|m| m.to_vec()).collect();
     let refit_one = |part: usize,
                      frozen: &[Vec<RigidTransform>],
-                     nearest: &[Vec<(Real, usize, Real)>],
-                     claimed: &[Vec<Real>]|
+                     reach: &[Vec<Reach>]|
      -> Option<Vec<RigidTransform>> {
         let vertices = &members[part];
         if vertices.len() < MIN_SIDE {
@@ -324,13 +323,12 @@ pub(crate) fn refit_parts(
             let uncovered: Real = scene
                 .observation_distances(&shapes[part], f, t)
                 .into_iter()
-                .zip(&nearest[f])
-                .zip(&claimed[f])
-                .map(|((d, &(d1, q1, d2)), &settled)| {
-                    if d < reach2 && settled >= reach2 {
+                .zip(&reach[f])
+                .map(|(d, r)| {
+                    if d < reach2 && r.settled >= reach2 {
                         support += 1;
                     }
-                    d.min(if q1 == part { d2 } else { d1 })
+                    d.min(if r.part == part { r.second } else { r.nearest })
                 })
                 .sum();
             (c + uncovered, support)
@@ -343,12 +341,13 @@ pub(crate) fn refit_parts(
                 .collect()
         };
         // Per frame, every candidate motion with its cost: the old one first.
-        let mut candidates: Vec<Vec<(Real, RigidTransform)>> = Vec::new();
-        let mut seen: Vec<usize> = Vec::new();
-        for ((c, n), t) in total(&old).into_iter().zip(&old) {
-            candidates.push(vec![(c, *t)]);
-            seen.push(n);
-        }
+        // And the most support any of them has.
+        let (mut candidates, mut seen): (Vec<Vec<(Real, RigidTransform)>>, Vec<usize>) =
+            total(&old)
+                .into_iter()
+                .zip(&old)
+                .map(|((c, n), t)| (vec![(c, *t)], n))
+                .unzip();
         for parent in std::iter::once(part).chain(adjacent[part].iter().copied()) {
             let new = scene.fit(prob, vertices, &of(parent));
             for (((frame, s), t), (c, n)) in candidates
@@ -373,29 +372,19 @@ pub(crate) fn refit_parts(
             {
                 // No motion tried puts the part on observations of its own: the data
                 // cannot place it, its touching parts carry it.
-                let carried: Vec<RigidTransform> = adjacent[part]
+                // `before` is the motion chosen in frame f - 1 (none in the first frame).
+                let pick = adjacent[part]
                     .iter()
-                    .map(|&q| match (f.checked_sub(1), before) {
-                        (Some(b), Some(p)) => {
-                            frozen[f][q].compose(&frozen[b][q].inverse()).compose(&p)
+                    .map(|&q| match &before {
+                        Some(p) => {
+                            let t = p.moved_with(&frozen[f - 1][q], &frozen[f][q]);
+                            (displacement(prob, &sample, p, &t), t)
                         }
-                        _ => frozen[f][q],
+                        None => (total_at(f, &frozen[f][q]), frozen[f][q]),
                     })
-                    .collect();
-                let pick = match before.as_ref() {
-                    Some(before) => carried
-                        .iter()
-                        .map(|t| (displacement(prob, &sample, before, t), t))
-                        .filter(|(d, _)| !d.is_nan())
-                        .min_by(|a, b| a.0.total_cmp(&b.0))
-                        .map(|(_, t)| *t),
-                    None => carried
-                        .iter()
-                        .map(|t| (total_at(f, t), t))
-                        .filter(|(c, _)| !c.is_nan())
-                        .min_by(|a, b| a.0.total_cmp(&b.0))
-                        .map(|(_, t)| *t),
-                };
+                    .filter(|(score, _)| !score.is_nan())
+                    .min_by(|a, b| a.0.total_cmp(&b.0))
+                    .map(|(_, t)| t);
                 if let Some(t) = pick {
                     chosen.push(t);
                     continue;
@@ -454,55 +443,43 @@ pub(crate) fn refit_parts(
         .collect();
     order.sort_by_key(|&p| (std::cmp::Reverse(members[p].len()), p));
     // The parts whose motion is settled: those not refitted, then each part refitted.
-    let mut settled: Vec<usize> = parts
-        .iter()
-        .copied()
-        .filter(|p| !order.contains(p))
-        .collect();
+    let mut settled: Vec<bool> = (0..prob.k).map(|p| !order.contains(&p)).collect();
     for part in order {
-        // Per frame and observation, the squared distance (clipped) to the nearest
-        // settled part's vertices.
-        let claimed: Vec<Vec<Real>> = (0..scene.frames.len())
+        // Per frame and observation, as the parts are now.
+        let reach: Vec<Vec<Reach>> = (0..scene.frames.len())
             .into_par_iter()
             .map(|f| {
-                let mut best = vec![scene.clip2; scene.frames[f].points.len()];
-                for c in settled.iter().filter_map(|&q| columns[q].as_ref()) {
-                    for (b, &d) in best.iter_mut().zip(&c[f]) {
-                        *b = b.min(d);
-                    }
-                }
-                best
-            })
-            .collect();
-        // Per frame and observation, as the parts are now: the squared distance
-        // (clipped) to the nearest part's vertices, that part, and the distance to the
-        // second nearest part's.
-        let nearest: Vec<Vec<(Real, usize, Real)>> = (0..scene.frames.len())
-            .into_par_iter()
-            .map(|f| {
-                let n = scene.frames[f].points.len();
-                let mut best = vec![(scene.clip2, usize::MAX, scene.clip2); n];
+                let far = Reach {
+                    nearest: scene.clip2,
+                    part: usize::MAX,
+                    second: scene.clip2,
+                    settled: scene.clip2,
+                };
+                let mut best = vec![far; scene.frames[f].points.len()];
                 for &q in &parts {
                     let Some(c) = &columns[q] else { continue };
                     for (b, &d) in best.iter_mut().zip(&c[f]) {
-                        if d < b.0 {
-                            *b = (d, q, b.0);
-                        } else if d < b.2 {
-                            b.2 = d;
+                        if d < b.nearest {
+                            (b.second, b.nearest, b.part) = (b.nearest, d, q);
+                        } else if d < b.second {
+                            b.second = d;
+                        }
+                        if settled[q] {
+                            b.settled = b.settled.min(d);
                         }
                     }
                 }
                 best
             })
             .collect();
-        if let Some(chosen) = refit_one(part, &current, &nearest, &claimed) {
+        if let Some(chosen) = refit_one(part, &current, &reach) {
             for (frame, t) in current.iter_mut().zip(chosen) {
                 frame[part] = t;
             }
             // A part refitted has vertices, so it has a column.
             columns[part] = Some(column(part, &current));
         }
-        settled.push(part);
+        settled[part] = true;
     }
     settle_jumps(
         prob,
@@ -547,6 +524,19 @@ impl Shape {
 /// A part's [`HistoryScene::observation_distances`] in every frame under its motion
 /// (`None` for a part without vertices).
 type Column = Option<Vec<Vec<Real>>>;
+
+/// An observation's squared distances (clipped) to the parts' vertices, in
+/// [`refit_parts`].
+#[derive(Clone, Copy)]
+struct Reach {
+    /// To the nearest part's, and that part.
+    nearest: Real,
+    part: usize,
+    /// To the second nearest part's.
+    second: Real,
+    /// To the nearest settled part's: one not refitted, or refitted earlier in the pass.
+    settled: Real,
+}
 
 /// How many times farther than the frames on both sides are apart a part's motion in a
 /// frame must be from halfway between them (mean squared displacement of its vertices)

@@ -654,9 +654,7 @@ pub(crate) fn refit_history<'h>(
         let points = Targets::new(&prob.frames[index].points);
         let compromise_t = transforms[owner];
         for ((part, vertices, _), next_t) in sides.iter().zip(next.iter_mut()) {
-            let offset = compromise_t
-                .compose(&next_compromise.inverse())
-                .compose(next_t);
+            let offset = next_t.moved_with(&next_compromise, &compromise_t);
             let t = best_fit(
                 prob,
                 vertices,
