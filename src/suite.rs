@@ -400,6 +400,38 @@ pub struct SolveScore {
     /// Why there is no result, when the solve or the data failed (the scores are then
     /// the worst possible: a failure).
     pub error: Option<String>,
+    /// Every frame's errors, in order (empty without a result).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub per_frame: Vec<FrameDetail>,
+    /// Every learned part with vertices and the true parts its vertices belong to
+    /// (`argmax β`), largest share first (empty without a result).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub composition: Vec<PartDetail>,
+}
+
+/// One frame of a solve (errors as fractions of the reference diagonal): where a
+/// solve goes wrong, and which true part does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameDetail {
+    /// Index of the frame in the sequence.
+    pub index: usize,
+    /// Soft (β-blended) vertex error.
+    pub soft: Real,
+    /// Hard vertex error (each vertex by its most likely part).
+    pub hard: Real,
+    /// Distance to the true surface (blind to sliding along it).
+    pub surface: Real,
+    /// The true part furthest off (RMS of its vertices' soft error), and that error.
+    pub worst_part: (String, Real),
+}
+
+/// A learned part and the true parts of its vertices.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartDetail {
+    /// The learned part (its slot).
+    pub part: usize,
+    /// `(true part, vertices)`, most vertices first.
+    pub vertices: Vec<(String, usize)>,
 }
 
 impl SolveScore {
@@ -433,6 +465,8 @@ pub fn run_solve(
         true_parts,
         seconds: 0.0,
         error: Some(error),
+        per_frame: Vec::new(),
+        composition: Vec::new(),
     };
     let case = &matrix.cases[solve.case];
     let seq = match sequence(case, solve.capture, solve.seed, models) {
@@ -464,7 +498,30 @@ pub fn run_solve(
         .enumerate()
         .max_by(|a, b| a.1.soft.total_cmp(&b.1.soft))
         .map_or(0, |(i, _)| i);
-    let worst_part = worst_part(&seq, &out.frames[worst].deformed, out.frames[worst].index);
+    let per_frame: Vec<FrameDetail> = eval
+        .frames
+        .iter()
+        .zip(&out.frames)
+        .map(|(f, r)| FrameDetail {
+            index: f.index,
+            soft: f.soft,
+            hard: f.hard,
+            surface: f.surface,
+            worst_part: worst_part(&seq, &r.deformed, r.index),
+        })
+        .collect();
+    let names = &seq.truth.part_names;
+    let composition = eval
+        .composition
+        .iter()
+        .map(|(part, counts)| PartDetail {
+            part: *part,
+            vertices: counts
+                .iter()
+                .map(|(t, n)| (names[*t].clone(), *n))
+                .collect(),
+        })
+        .collect();
     let mut labels = out.labels();
     labels.sort_unstable();
     labels.dedup();
@@ -474,7 +531,9 @@ pub fn run_solve(
         soft_mean: softs.iter().sum::<Real>() / softs.len().max(1) as Real,
         soft_worst: eval.max_soft(),
         worst_frame: out.frames[worst].index,
-        worst_part,
+        worst_part: per_frame
+            .get(worst)
+            .map_or((String::new(), 0.0), |f| f.worst_part.clone()),
         first_failure: eval.first_failure(),
         hard_worst: eval.max_hard(),
         surface_worst: eval.max_surface(),
@@ -487,6 +546,8 @@ pub fn run_solve(
         true_parts,
         seconds,
         error: None,
+        per_frame,
+        composition,
     }
 }
 
@@ -860,6 +921,59 @@ pub fn worst_table(report: &Report, worst: usize) -> String {
     s
 }
 
+/// True parts a learned part's line in [`detail_table`] names at most.
+const DETAIL_PARTS: usize = 5;
+
+/// Every solve frame by frame, as Markdown: its errors, the true part furthest off, and
+/// what each learned part is made of (where a solve goes wrong, and on which part).
+pub fn detail_table(report: &Report) -> String {
+    let mut s = String::new();
+    for w in &report.scores {
+        s += &format!(
+            "### {} {} {} seed {}\n\n",
+            report.matrix.cases[w.solve.case].name,
+            w.solve.capture,
+            w.solve.clusters.name(),
+            w.solve.seed
+        );
+        if let Some(e) = &w.error {
+            s += &format!("no result: {e}\n\n");
+            continue;
+        }
+        s += "| frame | soft % | hard % | surface % | worst true part (its error %) |\n\
+              |---:|---:|---:|---:|---|\n";
+        for f in &w.per_frame {
+            s += &format!(
+                "| {} | {} | {} | {} | {} ({:.1}) |\n",
+                f.index,
+                pct(f.soft),
+                pct(f.hard),
+                pct(f.surface),
+                f.worst_part.0,
+                100.0 * f.worst_part.1
+            );
+        }
+        s += "\nLearned parts (vertices by true part, most first):\n\n";
+        for p in &w.composition {
+            let shares: Vec<String> = p
+                .vertices
+                .iter()
+                .take(DETAIL_PARTS)
+                .map(|(name, n)| format!("{name} {n}"))
+                .collect();
+            let rest = p.vertices.len().saturating_sub(DETAIL_PARTS);
+            let more = if rest > 0 {
+                format!(", {rest} more")
+            } else {
+                String::new()
+            };
+            s += &format!("- part {}: {}{more}\n", p.part, shares.join(", "));
+        }
+        s += "\n";
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -939,6 +1053,8 @@ mod tests {
             true_parts: 3,
             seconds: 1.0,
             error: None,
+            per_frame: Vec::new(),
+            composition: Vec::new(),
         }
     }
 

@@ -289,6 +289,24 @@ fn rigged_figure_surface_samples_are_tracked_from_frame_0() {
         100.0 * vertices.soft_worst
     );
     assert!(surface.error.is_none() && vertices.error.is_none());
+    // The frame-by-frame detail is the same solve's: its frames, its worst, its parts.
+    assert_eq!(surface.per_frame.len(), surface.frames);
+    assert_eq!(surface.per_frame[0].soft, surface.frame0);
+    let worst = surface.per_frame.iter().map(|f| f.soft).fold(0.0, f64::max);
+    assert_eq!(worst, surface.soft_worst);
+    let at_worst = surface
+        .per_frame
+        .iter()
+        .find(|f| f.index == surface.worst_frame);
+    assert_eq!(at_worst.map(|f| &f.worst_part), Some(&surface.worst_part));
+    assert_eq!(surface.composition.len(), surface.parts);
+    let counted: usize = surface
+        .composition
+        .iter()
+        .flat_map(|p| p.vertices.iter().map(|(_, n)| n))
+        .sum();
+    let seq = rigidity::suite::sequence(&m.cases[case], Capture::Surface, 1, &models).unwrap();
+    assert_eq!(counted, seq.mesh.vertices.len());
     assert!(
         surface.frame0 < 0.01,
         "frame 0 {:.2} %",

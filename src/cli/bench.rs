@@ -54,6 +54,10 @@ pub struct BenchArgs {
     /// the commit.
     #[arg(long)]
     pub markdown: Option<PathBuf>,
+    /// Also print every solve frame by frame (soft, hard and surface error, the true part
+    /// furthest off) and what each learned part is made of: where a solve goes wrong.
+    #[arg(long)]
+    pub detail: bool,
 }
 
 /// `tests/data/models` of the source tree this binary was built from, when it is there;
@@ -173,6 +177,9 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
     println!("{}", suite::aggregate_table(&report));
     println!("{}", suite::case_table(&report));
     println!("{}", suite::worst_table(&report, 10));
+    if a.detail {
+        println!("{}", suite::detail_table(&report));
+    }
     let errors: Vec<&String> = report
         .scores
         .iter()
