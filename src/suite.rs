@@ -511,7 +511,7 @@ pub fn run_solve(
         })
         .collect();
     let names = &seq.truth.part_names;
-    let composition = eval
+    let composition: Vec<PartDetail> = eval
         .composition
         .iter()
         .map(|(part, counts)| PartDetail {
@@ -522,9 +522,6 @@ pub fn run_solve(
                 .collect(),
         })
         .collect();
-    let mut labels = out.labels();
-    labels.sort_unstable();
-    labels.dedup();
     SolveScore {
         solve: solve.clone(),
         ari: eval.ari,
@@ -542,7 +539,8 @@ pub fn run_solve(
             .then_some([eval.outliers.precision, eval.outliers.recall]),
         failed_frames: softs.iter().filter(|&&s| s > FAILURE_THRESHOLD).count(),
         frames: softs.len(),
-        parts: labels.len(),
+        // The composition lists every part that holds vertices (by argmax β).
+        parts: composition.len(),
         true_parts,
         seconds,
         error: None,
