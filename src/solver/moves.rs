@@ -34,8 +34,9 @@ const SPLIT_ITERATIONS: usize = 10;
 /// Fraction of a part's vertices (the worst fitted) that start the second motion.
 const SPLIT_SEED_FRACTION: Real = 0.3;
 /// A split is made only when two motions leave at most this fraction of the one-motion
-/// residual.
-const SPLIT_GAIN: Real = 0.5;
+/// residual. Traced on the suite's surface captures, two motions fitted to a part that
+/// moves rigidly still leave 0.8–0.95 of it (they chase the noise): the gate sits below.
+const SPLIT_GAIN: Real = 0.7;
 /// γ below which a pair is ignored by the two-motion fit.
 const MIN_PAIR_GAMMA: Real = 1e-3;
 
@@ -123,6 +124,18 @@ pub(crate) struct SplitPlan {
     pub gain: Real,
 }
 
+/// The squared residual `d` of a pair on vertex `v` (the part's rotation `rot`) as the
+/// split moves judge it: along the vertex's normal, times 3 to read as an isotropic 3-D
+/// residual, where the mesh has normals. A surface sample lies up to half an edge from
+/// every mixture point along the surface but only its noise off it, so the tangential
+/// gap, the same for every part, would hide a part that one motion no longer fits.
+fn split_residual2(prob: &Problem, rot: &Mat3, v: usize, d: &Vec3) -> Real {
+    match prob.normals.get(v) {
+        Some(n) if n.norm_squared() > 0.0 => 3.0 * d.dot(&(rot * n)).powi(2),
+        _ => d.norm_squared(),
+    }
+}
+
 /// One pair of the two-motion fit: vertex, observation, window frame, γ.
 struct Pair {
     v: usize,
@@ -131,7 +144,7 @@ struct Pair {
     g: Real,
 }
 
-/// Finds the part that one rigid motion explains worst and, if two motions explain it far
+/// Finds the part, of those not `blocked`, that one rigid motion explains worst and, if two motions explain it far
 /// better, how to split it. `gammas` are the window's last γ-tables. The caller runs the
 /// moves only when `split_ratio` is on.
 pub(crate) fn plan_split(
@@ -139,6 +152,7 @@ pub(crate) fn plan_split(
     model: &Model,
     window: &[WindowFrame],
     gammas: &[Gamma],
+    blocked: &[bool],
 ) -> Option<SplitPlan> {
     let k = prob.k;
     let ratio = prob.params.split_ratio;
@@ -151,7 +165,7 @@ pub(crate) fn plan_split(
         for (o, obs) in points.iter().enumerate() {
             for ((v, j), g) in gamma.entries(o) {
                 let p = rot[j] * prob.x[v] + frame.transforms[j].translation;
-                residual[j] += g * (obs - p).norm_squared();
+                residual[j] += g * split_residual2(prob, &rot[j], v, &(obs - p));
                 mass[j] += g;
             }
         }
@@ -167,7 +181,7 @@ pub(crate) fn plan_split(
     // The residual must also stand out from the σ floor: exact data fits at the floor.
     let floor = 3.0 * prob.sigma2_floor().sqrt();
     rms.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-    let (part, worst) = rms[0];
+    let &(part, worst) = rms.iter().find(|r| !blocked[r.0])?;
     if !(worst > ratio * median.max(floor)) {
         return None;
     }
@@ -209,12 +223,31 @@ fn two_motions(
         .iter()
         .map(|p| vertices.binary_search(&p.v).expect("listed"))
         .collect();
+    // Each vertex's neighbours along the surface that have pairs too (their slots);
+    // none without the surface graph.
+    let ring: Vec<Vec<usize>> = if prob.offsets.len() == prob.x.len() + 1 {
+        vertices
+            .iter()
+            .map(|&v| {
+                let mut r: Vec<usize> = prob.neighbours
+                    [prob.offsets[v] as usize..prob.offsets[v + 1] as usize]
+                    .iter()
+                    .filter_map(|u| vertices.binary_search(&(*u as usize)).ok())
+                    .collect();
+                r.sort_unstable();
+                r.dedup();
+                r
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let cost = |transforms: &[RigidTransform]| -> Vec<(Real, Real)> {
         let rot: Vec<Mat3> = transforms.iter().map(|t| t.matrix()).collect();
         let mut per_vertex = vec![(0.0, 0.0); vertices.len()];
         for (p, &s) in pairs.iter().zip(&slot) {
             let d = p.o - (rot[p.frame] * prob.x[p.v] + transforms[p.frame].translation);
-            per_vertex[s].0 += p.g * d.norm_squared();
+            per_vertex[s].0 += p.g * split_residual2(prob, &rot[p.frame], p.v, &d);
             per_vertex[s].1 += p.g;
         }
         per_vertex
@@ -268,7 +301,19 @@ fn two_motions(
         second_t = fit(true, &second)?;
         a = cost(&first_t);
         b = cost(&second_t);
-        let next: Vec<bool> = a.iter().zip(&b).map(|(a, b)| b.0 < a.0).collect();
+        // A vertex goes with the motion that explains it and its neighbours better: one
+        // vertex's few pairs alone pick whichever motion chases their noise.
+        let next: Vec<bool> = (0..vertices.len())
+            .map(|s| {
+                let around = ring.get(s).map_or(&[][..], Vec::as_slice);
+                let (mut x, mut y) = (a[s].0, b[s].0);
+                for &u in around {
+                    x += a[u].0;
+                    y += b[u].0;
+                }
+                y < x
+            })
+            .collect();
         let changed = next != second;
         second = next;
         let n2 = second.iter().filter(|s| **s).count();
@@ -1144,7 +1189,7 @@ pub(crate) fn plan_history_merge(
 #[cfg(test)]
 mod tests {
     use nalgebra::UnitQuaternion;
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     use super::*;
@@ -1240,6 +1285,74 @@ mod tests {
         let window = window_of(vec![bend; 2]);
         let gamma = gamma_on_part(x.len(), 0);
         assert!(two_motions(&prob, &window, &[gamma], 0).is_none());
+    }
+
+    /// A sheet in the plane z = 0, 40 × 6 vertices 0.05 apart, with its triangles, and its
+    /// vertices observed each slid within the plane by up to `slide` (as a surface sample
+    /// lies beside every mixture point), the half x > 0.975 turned by `degrees` about y.
+    fn slid_sheet(degrees: Real, slide: Real) -> (Vec<Vec3>, Vec<[u32; 3]>, Vec<Frame>) {
+        let (nx, ny) = (40u32, 6u32);
+        let x: Vec<Vec3> = (0..nx * ny)
+            .map(|v| Vec3::new(0.05 * (v % nx) as Real, 0.05 * (v / nx) as Real, 0.0))
+            .collect();
+        let mut triangles = Vec::new();
+        for j in 0..ny - 1 {
+            for i in 0..nx - 1 {
+                let v = j * nx + i;
+                triangles.push([v, v + 1, v + nx]);
+                triangles.push([v + 1, v + nx + 1, v + nx]);
+            }
+        }
+        let hinge = Vec3::new(0.975, 0.0, 0.0);
+        let turn = UnitQuaternion::from_euler_angles(0.0, degrees.to_radians(), 0.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let points = x
+            .iter()
+            .map(|v| {
+                let p = v + slide
+                    * Vec3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        0.0,
+                    );
+                if v.x > hinge.x {
+                    hinge + turn * (p - hinge)
+                } else {
+                    p
+                }
+            })
+            .collect();
+        (x, triangles, vec![Frame { time: 0.0, points }])
+    }
+
+    #[test]
+    fn a_slide_along_the_surface_is_not_a_second_motion_but_a_bend_is() {
+        let params = params(2);
+        for (degrees, splits) in [(0.0, false), (20.0, true)] {
+            let (x, triangles, frames) = slid_sheet(degrees, 0.025);
+            let prob = Problem::new(
+                &x,
+                &triangles,
+                &frames,
+                &params,
+                Stages::of(&params, x.len()),
+            );
+            let window = window_of(vec![RigidTransform::identity(); 2]);
+            let gamma = gamma_on_part(x.len(), 0);
+            let plan = two_motions(&prob, &window, &[gamma], 0);
+            assert_eq!(plan.is_some(), splits, "{degrees}°");
+            if let Some(plan) = plan {
+                // One side is the turned half, give or take the vertices by the hinge.
+                let count = |side: &[(usize, Real)], turned: bool| {
+                    let far = |v: usize| if turned { x[v].x > 1.05 } else { x[v].x < 0.9 };
+                    side.iter().filter(|(v, _)| far(*v)).count()
+                };
+                let leave_turned = count(&plan.leave, false) + count(&plan.keep, true);
+                let keep_turned = count(&plan.leave, true) + count(&plan.keep, false);
+                assert_eq!(leave_turned.min(keep_turned), 0, "{degrees}°: sides mixed");
+                assert!(leave_turned.max(keep_turned) > 0);
+            }
+        }
     }
 
     #[test]

@@ -218,8 +218,10 @@ pub struct SolverParams {
     #[schema(value_type = f64, exclusive_minimum = 0, maximum = 1)]
     pub evidence_scale: Real,
     /// Split moves after each frame's EM (`moves.rs`): a part whose RMS residual over the
-    /// window exceeds this multiple of the median part's, and that two rigid motions
-    /// explain far better than one, is split into a free slot. Default 3; 0 disables them.
+    /// window (off the surface, along the normals) exceeds this multiple of the median
+    /// part's, and that two rigid motions explain far better than one, is split into a
+    /// free slot. Default 1.5: on the suite's surface captures a part two limbs share
+    /// stands 1.2–2 times above the median, never 3; 0 disables the moves.
     #[schema(value_type = f64, minimum = 0)]
     pub split_ratio: Real,
     /// Two parts whose motions never carried a region further apart than this fraction of
@@ -252,7 +254,7 @@ impl Default for SolverParams {
             search: CandidateSearch::KdTree,
             motion_evidence: 3.0,
             evidence_scale: 0.05,
-            split_ratio: 3.0,
+            split_ratio: 1.5,
             merge_distance: 0.05,
         }
     }

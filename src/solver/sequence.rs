@@ -438,7 +438,7 @@ fn part_moves(
     let with_slot = |p: SplitPlan| usable(&p).map(|m| (p, m));
     // The residual split first; a birth when that finds nothing it can do (the two births
     // share what they read from the newest frame).
-    let chosen = plan_split(prob, model, frames, gammas)
+    let chosen = plan_split(prob, model, frames, gammas, &blocked)
         .and_then(with_slot)
         .or_else(|| {
             let scene = BirthScene::new(prob, model, frames, gammas)?;
