@@ -2108,7 +2108,7 @@ fn stray_pieces(graph: &Surface, labels: &[usize], k: usize) -> Vec<(Vec<usize>,
 
 /// The welded surface graph (`neighbours[offsets[v]..offsets[v + 1]]`) over the
 /// reference positions.
-struct Surface<'a> {
+pub(crate) struct Surface<'a> {
     x: &'a [Vec3],
     offsets: &'a [u32],
     neighbours: &'a [u32],
@@ -2116,7 +2116,7 @@ struct Surface<'a> {
 
 impl<'a> Surface<'a> {
     /// The problem's graph, if it was built (the history passes run).
-    fn of(prob: &'a Problem) -> Option<Self> {
+    pub(crate) fn of(prob: &'a Problem) -> Option<Self> {
         (prob.offsets.len() == prob.x.len() + 1).then_some(Self {
             x: prob.x,
             offsets: &prob.offsets,
@@ -2125,7 +2125,7 @@ impl<'a> Surface<'a> {
     }
 
     /// The vertices next to `v`.
-    fn around(&self, v: usize) -> impl Iterator<Item = usize> + '_ {
+    pub(crate) fn around(&self, v: usize) -> impl Iterator<Item = usize> + '_ {
         self.neighbours[self.offsets[v] as usize..self.offsets[v + 1] as usize]
             .iter()
             .map(|u| *u as usize)

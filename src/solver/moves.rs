@@ -20,6 +20,7 @@ use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use rayon::prelude::*;
 
 use super::estep::{Gamma, Spatial, argmax, rotations};
+use super::history::Surface;
 use super::procrustes::Moments;
 use super::spatial::{SpatialGaussian, log_sum_exp, weighted_gaussian};
 use super::state::{Model, Problem, WindowFrame};
@@ -144,9 +145,9 @@ struct Pair {
     g: Real,
 }
 
-/// Finds the part, of those not `blocked`, that one rigid motion explains worst and, if two motions explain it far
-/// better, how to split it. `gammas` are the window's last γ-tables. The caller runs the
-/// moves only when `split_ratio` is on.
+/// Finds the part, of those not `blocked`, that one rigid motion explains worst and, if
+/// two motions explain it far better, how to split it. `gammas` are the window's last
+/// γ-tables. The caller runs the moves only when `split_ratio` is on.
 pub(crate) fn plan_split(
     prob: &Problem,
     model: &Model,
@@ -225,23 +226,20 @@ fn two_motions(
         .collect();
     // Each vertex's neighbours along the surface that have pairs too (their slots);
     // none without the surface graph.
-    let ring: Vec<Vec<usize>> = if prob.offsets.len() == prob.x.len() + 1 {
+    let ring: Vec<Vec<usize>> = Surface::of(prob).map_or_else(Vec::new, |surface| {
         vertices
             .iter()
             .map(|&v| {
-                let mut r: Vec<usize> = prob.neighbours
-                    [prob.offsets[v] as usize..prob.offsets[v + 1] as usize]
-                    .iter()
-                    .filter_map(|u| vertices.binary_search(&(*u as usize)).ok())
+                let mut r: Vec<usize> = surface
+                    .around(v)
+                    .filter_map(|u| vertices.binary_search(&u).ok())
                     .collect();
                 r.sort_unstable();
                 r.dedup();
                 r
             })
             .collect()
-    } else {
-        Vec::new()
-    };
+    });
     let cost = |transforms: &[RigidTransform]| -> Vec<(Real, Real)> {
         let rot: Vec<Mat3> = transforms.iter().map(|t| t.matrix()).collect();
         let mut per_vertex = vec![(0.0, 0.0); vertices.len()];
