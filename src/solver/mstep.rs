@@ -8,7 +8,9 @@ use super::estep::{Gamma, Spatial, rotations};
 use super::procrustes::Moments;
 use super::spatial::SpatialGaussian;
 use super::state::{Model, Problem, WindowFrame};
-use crate::geometry::{Mat3, Real, Vec3};
+use nalgebra::{Matrix3x6, Matrix6, Rotation3, Vector6};
+
+use crate::geometry::{Mat3, Real, RigidTransform, Vec3};
 
 /// Observations per chunk of the parallel reductions. Fixed, so that the order of
 /// floating-point additions does not depend on the number of threads.
@@ -20,6 +22,9 @@ pub(crate) const DEAD_MASS: Real = 1.0;
 /// A starving part's region fit is used only if its residual variance stays within this
 /// many σ².
 const REGION_FIT_RATIO: Real = 4.0;
+/// The least weight of a pair's residual in the tangent plane of its vertex, against 1
+/// along the normal, in the M-step of the surface model.
+const MIN_TANGENT_WEIGHT: Real = 0.05;
 /// Smallest and largest outlier rate α kept (log α must stay finite).
 const ALPHA_RANGE: (Real, Real) = (1e-6, 1.0 - 1e-6);
 
@@ -221,6 +226,21 @@ pub(crate) fn m_step(
             if let Some(t) = region.or_else(own) {
                 frame.transforms[j] = t;
             }
+        }
+    }
+    if prob.params.surface_spacing > 0.0 && !prob.normals.is_empty() {
+        for ((frame, gamma), (acc, starving)) in window.iter_mut().zip(gammas).zip(&accs) {
+            let fitted: Vec<bool> = (0..k)
+                .map(|j| !model.retired[j] && !starving[j] && acc[j].own.w > MIN_FIT_MASS)
+                .collect();
+            plane_step(prob, frame, gamma, &fitted);
+        }
+    }
+    for (frame, (acc, _)) in window.iter().zip(&accs) {
+        for j in 0..k {
+            if model.retired[j] {
+                continue;
+            }
             residual[j] += acc[j].own.residual(&frame.transforms[j]);
             weight[j] += acc[j].own.w;
         }
@@ -240,6 +260,125 @@ pub(crate) fn m_step(
         }
     }
     MStepReport { mass }
+}
+
+/// One Gauss–Newton step from each `fitted` part's transform (its Procrustes fit)
+/// towards the transform that minimises its pairs' residuals weighted 1 along the vertex
+/// normals and `w` in the tangent planes, `w` the ratio of the pairs' variances along and
+/// across the normals. A surface sample lies anywhere within half an edge of its mixture
+/// points along the surface but only its noise off it: Procrustes weighs that slack like
+/// the noise, so the samples a part takes at its border (drawn to its side of the border)
+/// pull it along its surface.
+fn plane_step(prob: &Problem, frame: &mut WindowFrame, gamma: &Gamma, fitted: &[bool]) {
+    let k = prob.k;
+    let points = &prob.frames[frame.index].points;
+    let rot = rotations(frame);
+    let chunks = points.len().div_ceil(CHUNK);
+    let moved = |v: usize, j: usize| rot[j] * prob.x[v] + frame.transforms[j].translation;
+    // Each part's centre (where its pairs' vertices land: the rotation turns about it), and
+    // the pairs' squared residuals along the normals and across them.
+    // Per chunk: every part's (Σ γ p, Σ γ), then Σ γ r_n² and Σ γ |r_t|².
+    type Spread = (Vec<(Vec3, Real)>, Real, Real);
+    let partials: Vec<Spread> = (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let mut acc = vec![(Vec3::zeros(), 0.0); k];
+            let (mut along, mut across) = (0.0, 0.0);
+            for o in c * CHUNK..((c + 1) * CHUNK).min(points.len()) {
+                for ((v, j), g) in gamma.entries(o) {
+                    if !fitted[j] {
+                        continue;
+                    }
+                    let p = moved(v, j);
+                    acc[j].0 += g * p;
+                    acc[j].1 += g;
+                    let n = rot[j] * prob.normals[v];
+                    if n.norm_squared() > 0.0 {
+                        let r = points[o] - p;
+                        let rn = r.dot(&n).powi(2);
+                        along += g * rn;
+                        across += g * (r.norm_squared() - rn);
+                    }
+                }
+            }
+            (acc, along, across)
+        })
+        .collect();
+    let mut centre = vec![Vec3::zeros(); k];
+    let mut mass = vec![0.0; k];
+    let (mut along, mut across) = (0.0, 0.0);
+    for (part, a, b) in &partials {
+        along += a;
+        across += b;
+        for j in 0..k {
+            centre[j] += part[j].0;
+            mass[j] += part[j].1;
+        }
+    }
+    for j in 0..k {
+        if mass[j] > 0.0 {
+            centre[j] /= mass[j];
+        }
+    }
+    // Two tangent dimensions to one along the normal. Without normals (a mesh with no
+    // triangles) there is nothing to weigh apart: Procrustes stands.
+    if !(across > 0.0) {
+        return;
+    }
+    let w = (2.0 * along / across).clamp(MIN_TANGENT_WEIGHT, 1.0);
+    // The normal equations `A ξ = b` of every part in ξ = (ω, δ): the turn about the
+    // centre and the shift of the centre.
+    let zero = vec![(Matrix6::<Real>::zeros(), Vector6::<Real>::zeros()); k];
+    let partials: Vec<Vec<(Matrix6<Real>, Vector6<Real>)>> = (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let mut acc = zero.clone();
+            for o in c * CHUNK..((c + 1) * CHUNK).min(points.len()) {
+                for ((v, j), g) in gamma.entries(o) {
+                    if !fitted[j] {
+                        continue;
+                    }
+                    let p = moved(v, j);
+                    let n = rot[j] * prob.normals[v];
+                    let weight = if n.norm_squared() > 0.0 {
+                        Mat3::identity() * w + (1.0 - w) * n * n.transpose()
+                    } else {
+                        Mat3::identity()
+                    };
+                    // The prediction's derivative in (ω, δ): [−[p − centre]×, I].
+                    let mut jac = Matrix3x6::<Real>::zeros();
+                    jac.fixed_view_mut::<3, 3>(0, 0)
+                        .copy_from(&(-(p - centre[j]).cross_matrix()));
+                    jac.fixed_view_mut::<3, 3>(0, 3)
+                        .copy_from(&Mat3::identity());
+                    let jw = jac.transpose() * weight;
+                    acc[j].0 += g * jw * jac;
+                    acc[j].1 += g * jw * (points[o] - p);
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut normal = zero;
+    for part in &partials {
+        for (t, p) in normal.iter_mut().zip(part) {
+            t.0 += p.0;
+            t.1 += p.1;
+        }
+    }
+    for (j, (a, b)) in normal.iter().enumerate() {
+        if !fitted[j] {
+            continue;
+        }
+        let Some(step) = a.cholesky().map(|c| c.solve(b)) else {
+            continue;
+        };
+        let turn = Rotation3::new(Vec3::new(step[0], step[1], step[2])).into_inner();
+        let shift = Vec3::new(step[3], step[4], step[5]);
+        // Every point p goes to centre + shift + turn (p − centre).
+        let t = centre[j] + shift + turn * (frame.transforms[j].translation - centre[j]);
+        frame.transforms[j] = RigidTransform::from_matrix(&(turn * rot[j]), t);
+    }
 }
 
 /// Column sums of a row-major `rows × k` matrix, added in row order.
@@ -285,4 +424,88 @@ fn beta_moments(prob: &Problem, model: &Model, spatial: &Spatial) -> (Vec<Vec3>,
         }
     }
     (sx, sxx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Frame;
+    use crate::solver::SolverParams;
+    use crate::solver::params::Clusters;
+    use crate::solver::state::Stages;
+
+    /// A cap of the unit sphere (a triangulated grid over x, y ∈ [−0.5, 0.5] lifted onto
+    /// it), and its vertices slid along the surface towards the cap's top, the grid shrunk
+    /// by `shrink`: samples that lie on the surface but not at the vertices they are
+    /// matched to, each drawn towards the part's middle as at a border.
+    fn shrunk_cap(shrink: Real) -> (Vec<Vec3>, Vec<[u32; 3]>, Vec<Frame>) {
+        let n = 9;
+        let lift = |x: Real, y: Real| Vec3::new(x, y, (1.0 - x * x - y * y).sqrt());
+        let x: Vec<Vec3> = (0..n * n)
+            .map(|i| {
+                let (a, b) = ((i % n) as Real, (i / n) as Real);
+                lift(a / (n - 1) as Real - 0.5, b / (n - 1) as Real - 0.5)
+            })
+            .collect();
+        let mut triangles = Vec::new();
+        for b in 0..n - 1 {
+            for a in 0..n - 1 {
+                let i = (b * n + a) as u32;
+                let n = n as u32;
+                triangles.push([i, i + 1, i + n + 1]);
+                triangles.push([i, i + n + 1, i + n]);
+            }
+        }
+        let points = x.iter().map(|p| lift(shrink * p.x, shrink * p.y)).collect();
+        (x, triangles, vec![Frame { time: 0.0, points }])
+    }
+
+    /// How far a transform carries the vertices, on average.
+    fn moved_by(x: &[Vec3], t: &RigidTransform) -> Real {
+        x.iter().map(|p| (t.apply(p) - p).norm()).sum::<Real>() / x.len() as Real
+    }
+
+    #[test]
+    fn samples_drawn_along_the_surface_move_the_part_less_than_procrustes_does() {
+        let (x, triangles, frames) = shrunk_cap(0.85);
+        let params = SolverParams {
+            clusters: Clusters::Count(1),
+            ..SolverParams::default()
+        };
+        let prob = Problem::new(
+            &x,
+            &triangles,
+            &frames,
+            &params,
+            Stages::of(&params, x.len()),
+        );
+        let gamma = Gamma {
+            stride: 1,
+            count: vec![1; x.len()],
+            pair: (0..x.len() as u32).map(|v| (v, 0)).collect(),
+            gamma: vec![1.0; x.len()],
+            outlier: vec![0.0; x.len()],
+            log_likelihood: 0.0,
+        };
+        let mut moments = Moments::new(Vec3::zeros(), Vec3::zeros());
+        for (v, o) in x.iter().zip(&frames[0].points) {
+            moments.add(1.0, v, o);
+        }
+        let procrustes = moments.solve(MIN_FIT_MASS).expect("fitted");
+        let mut frame = WindowFrame {
+            index: 0,
+            ordinal: 0,
+            transforms: vec![procrustes],
+            alpha: 0.1,
+        };
+        plane_step(&prob, &mut frame, &gamma, &[true]);
+        let (before, after) = (
+            moved_by(&x, &procrustes),
+            moved_by(&x, &frame.transforms[0]),
+        );
+        assert!(
+            after < 0.7 * before,
+            "Procrustes moves the cap by {before}, the step leaves it moved by {after}"
+        );
+    }
 }
