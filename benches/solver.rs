@@ -10,7 +10,10 @@
 //! - `cylinder`: the paper's cylinder, ~1300 vertices, every vertex observed, K=3, W=3,
 //!   all 22 frames.
 //! - `dancer`: a ~3000-vertex articulated figure, 1000 observations per frame, K=15,
-//!   W=2, the first 40 frames.
+//!   W=2, the first 40 frames, observed at its vertices (the paper's model).
+//! - `dancer-surface`: the same figure and sizes captured as a sensor makes it (1000
+//!   surface samples, 0.3 % noise, 10 % outliers) and solved with the surface model, the
+//!   service's default: what a user's solve costs.
 //!
 //! The time per iteration is the wall time of the whole run divided by the number of
 //! EM iterations it ran (so it includes the per-frame overheads), the best of
@@ -19,7 +22,7 @@
 use std::time::Instant;
 
 use rigidity::solver::{Clusters, Silent, SolverParams, solve};
-use rigidity::synth::{SynthOptions, SynthSequence, cylinder, dancer};
+use rigidity::synth::{Capture, SynthOptions, SynthSequence, cylinder, dancer};
 
 /// Runs per problem and thread count (the best is reported); `RIGIDITY_BENCH_REPEATS`
 /// overrides it.
@@ -43,6 +46,15 @@ fn cases() -> Vec<Case> {
         ..SynthOptions::default()
     });
     dan.frames.truncate(40);
+    let mut dan_surface = dancer(&SynthOptions {
+        seed: 1,
+        capture: Capture::Surface,
+        noise: 0.003,
+        outliers: 0.1,
+        points_per_frame: Some(1000),
+        ..SynthOptions::default()
+    });
+    dan_surface.frames.truncate(40);
     vec![
         Case {
             name: "cylinder",
@@ -67,6 +79,16 @@ fn cases() -> Vec<Case> {
                 ..SolverParams::default()
             },
         },
+        Case {
+            name: "dancer-surface",
+            sequence: dan_surface,
+            params: SolverParams {
+                clusters: Clusters::Count(15),
+                window: 2,
+                seed: 1,
+                ..SolverParams::default()
+            },
+        },
     ]
 }
 
@@ -76,7 +98,7 @@ fn main() {
         .filter(|a| !a.starts_with('-'))
         .collect();
     println!(
-        "{:<10} {:>7} {:>8} {:>6} {:>6} {:>7} {:>11} {:>10}",
+        "{:<14} {:>7} {:>8} {:>6} {:>6} {:>7} {:>11} {:>10}",
         "problem", "threads", "vertices", "obs/f", "frames", "iters", "ms/iter", "ms/frame"
     );
     let repeats = std::env::var("RIGIDITY_BENCH_REPEATS")
@@ -118,7 +140,7 @@ fn main() {
                 .sum::<usize>()
                 / frames;
             println!(
-                "{:<10} {:>7} {:>8} {:>6} {:>6} {:>7} {:>11.3} {:>10.2}",
+                "{:<14} {:>7} {:>8} {:>6} {:>6} {:>7} {:>11.3} {:>10.2}",
                 case.name,
                 threads,
                 case.sequence.mesh.vertices.len(),

@@ -8,7 +8,7 @@ use super::estep::{Gamma, Spatial, rotations};
 use super::procrustes::Moments;
 use super::spatial::SpatialGaussian;
 use super::state::{Model, Problem, WindowFrame};
-use nalgebra::{Matrix3x6, Matrix6, Rotation3, Vector6};
+use nalgebra::{Matrix6, Rotation3, Vector6};
 
 use crate::geometry::{Mat3, Real, RigidTransform, Vec3};
 
@@ -233,7 +233,12 @@ pub(crate) fn m_step(
             let fitted: Vec<bool> = (0..k)
                 .map(|j| !model.retired[j] && !starving[j] && acc[j].own.w > MIN_FIT_MASS)
                 .collect();
-            plane_step(prob, frame, gamma, &fitted);
+            let centroids: Vec<Option<Vec3>> =
+                acc.iter().map(|a| a.own.centroids().map(|c| c.0)).collect();
+            let step = PlaneStep::gather(prob, frame, gamma, &centroids, fitted);
+            if let Some(w) = step.tangent_weight() {
+                step.apply(frame, w);
+            }
         }
     }
     for (frame, (acc, _)) in window.iter().zip(&accs) {
@@ -264,120 +269,198 @@ pub(crate) fn m_step(
 
 /// One Gauss–Newton step from each `fitted` part's transform (its Procrustes fit)
 /// towards the transform that minimises its pairs' residuals weighted 1 along the vertex
-/// normals and `w` in the tangent planes, `w` the ratio of the pairs' variances along and
-/// across the normals. A surface sample lies anywhere within half an edge of its mixture
-/// points along the surface but only its noise off it: Procrustes weighs that slack like
-/// the noise, so the samples a part takes at its border (drawn to its side of the border)
-/// pull it along its surface.
-fn plane_step(prob: &Problem, frame: &mut WindowFrame, gamma: &Gamma, fitted: &[bool]) {
-    let k = prob.k;
-    let points = &prob.frames[frame.index].points;
-    let rot = rotations(frame);
-    let chunks = points.len().div_ceil(CHUNK);
-    let moved = |v: usize, j: usize| rot[j] * prob.x[v] + frame.transforms[j].translation;
-    // Each part's centre (where its pairs' vertices land: the rotation turns about it), and
-    // the pairs' squared residuals along the normals and across them.
-    // Per chunk: every part's (Σ γ p, Σ γ), then Σ γ r_n² and Σ γ |r_t|².
-    type Spread = (Vec<(Vec3, Real)>, Real, Real);
-    let partials: Vec<Spread> = (0..chunks)
-        .into_par_iter()
-        .map(|c| {
-            let mut acc = vec![(Vec3::zeros(), 0.0); k];
-            let (mut along, mut across) = (0.0, 0.0);
-            for o in c * CHUNK..((c + 1) * CHUNK).min(points.len()) {
-                for ((v, j), g) in gamma.entries(o) {
-                    if !fitted[j] {
-                        continue;
-                    }
-                    let p = moved(v, j);
-                    acc[j].0 += g * p;
-                    acc[j].1 += g;
-                    let n = rot[j] * prob.normals[v];
-                    if n.norm_squared() > 0.0 {
-                        let r = points[o] - p;
-                        let rn = r.dot(&n).powi(2);
-                        along += g * rn;
-                        across += g * (r.norm_squared() - rn);
+/// normals and `w` in the tangent planes, `w` the ratio of the frame's pair variances
+/// along and across the normals. A surface sample lies anywhere within half an edge of
+/// its mixture points along the surface but only its noise off it: Procrustes weighs that
+/// slack like the noise, so the samples a part takes at its border (drawn to its side of
+/// the border) pull it along its surface.
+#[derive(Debug)]
+struct PlaneStep {
+    /// Each fitted part's centre: where its pairs' vertices land on average, which the
+    /// step turns the part about.
+    centre: Vec<Vec3>,
+    fitted: Vec<bool>,
+    sums: PlaneSums,
+}
+
+impl PlaneStep {
+    /// One pass over a frame's pairs at its Procrustes poses. `W = w I + (1 − w) n nᵀ` is
+    /// linear in `w`, so the pass gathers both halves of every part's normal equations,
+    /// and the squared residuals along the normals and across them from which `w` comes.
+    fn gather(
+        prob: &Problem,
+        frame: &WindowFrame,
+        gamma: &Gamma,
+        centroids: &[Option<Vec3>],
+        fitted: Vec<bool>,
+    ) -> Self {
+        let k = prob.k;
+        let points = &prob.frames[frame.index].points;
+        let rot = rotations(frame);
+        let moved = |x: &Vec3, j: usize| rot[j] * x + frame.transforms[j].translation;
+        let centre: Vec<Vec3> = (0..k)
+            .map(|j| centroids[j].map_or(Vec3::zeros(), |x| moved(&x, j)))
+            .collect();
+        let partials: Vec<PlaneSums> = (0..points.len().div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                let mut acc = PlaneSums::new(k);
+                for o in c * CHUNK..((c + 1) * CHUNK).min(points.len()) {
+                    for ((v, j), g) in gamma.entries(o) {
+                        if !fitted[j] {
+                            continue;
+                        }
+                        let p = moved(&prob.x[v], j);
+                        let (q, r) = (p - centre[j], points[o] - p);
+                        acc.full[j].add(g, &q, &r);
+                        let n = rot[j] * prob.normals[v];
+                        if n.norm_squared() > 0.0 {
+                            let rn = r.dot(&n);
+                            acc.along += g * rn * rn;
+                            acc.across += g * (r.norm_squared() - rn * rn);
+                            // nᵀ J ξ = ω · (q × n) + n · δ.
+                            let qn = q.cross(&n);
+                            let u = Vector6::new(qn.x, qn.y, qn.z, n.x, n.y, n.z);
+                            acc.normal[j].0 += (g * u) * u.transpose();
+                            acc.normal[j].1 += (g * rn) * u;
+                        } else {
+                            // Without a normal the pair weighs 1 every way: W = I.
+                            acc.bare[j].add(g, &q, &r);
+                        }
                     }
                 }
+                acc
+            })
+            .collect();
+        let mut sums = PlaneSums::new(k);
+        for part in &partials {
+            sums.merge(part);
+        }
+        Self {
+            centre,
+            fitted,
+            sums,
+        }
+    }
+
+    /// The ratio of the pairs' mean squared residual along the normals to that per
+    /// tangent dimension, clamped to `[MIN_TANGENT_WEIGHT, 1]`; `None` without normals (a
+    /// mesh with no triangles: nothing to weigh apart, and Procrustes stands).
+    fn tangent_weight(&self) -> Option<Real> {
+        let PlaneSums { along, across, .. } = self.sums;
+        (across > 0.0).then(|| (2.0 * along / across).clamp(MIN_TANGENT_WEIGHT, 1.0))
+    }
+
+    /// Takes the step with tangent weight `w`.
+    fn apply(&self, frame: &mut WindowFrame, w: Real) {
+        let sums = &self.sums;
+        for j in 0..self.fitted.len() {
+            if !self.fitted[j] {
+                continue;
             }
-            (acc, along, across)
-        })
-        .collect();
-    let mut centre = vec![Vec3::zeros(); k];
-    let mut mass = vec![0.0; k];
-    let (mut along, mut across) = (0.0, 0.0);
-    for (part, a, b) in &partials {
-        along += a;
-        across += b;
-        for j in 0..k {
-            centre[j] += part[j].0;
-            mass[j] += part[j].1;
+            // The normal equations `A ξ = b` in ξ = (ω, δ): the turn about the centre and
+            // the shift of the centre.
+            let (a_full, b_full) = sums.full[j].equations();
+            let (a_bare, b_bare) = sums.bare[j].equations();
+            let a = w * a_full + (1.0 - w) * (sums.normal[j].0 + a_bare);
+            let b = w * b_full + (1.0 - w) * (sums.normal[j].1 + b_bare);
+            let Some(step) = a.cholesky().map(|c| c.solve(&b)) else {
+                continue;
+            };
+            let turn = Rotation3::new(Vec3::new(step[0], step[1], step[2])).into_inner();
+            let shift = Vec3::new(step[3], step[4], step[5]);
+            let (rot, centre) = (frame.transforms[j].matrix(), self.centre[j]);
+            // Every point p goes to centre + shift + turn (p − centre).
+            let t = centre + shift + turn * (frame.transforms[j].translation - centre);
+            frame.transforms[j] = RigidTransform::from_matrix(&(turn * rot), t);
         }
     }
-    for j in 0..k {
-        if mass[j] > 0.0 {
-            centre[j] /= mass[j];
+}
+
+/// What [`PlaneStep::gather`] gathers from one chunk of a frame's pairs.
+#[derive(Debug, Clone)]
+struct PlaneSums {
+    /// Every pair of each part, weighed `I`: the `w` half of the normal equations.
+    full: Vec<Linearised>,
+    /// Each part's `Σ γ Jᵀ n nᵀ J` and `Σ γ Jᵀ n nᵀ r`: the `1 − w` half.
+    normal: Vec<(Matrix6<Real>, Vector6<Real>)>,
+    /// The pairs without a normal, which weigh `I` in the `1 − w` half too.
+    bare: Vec<Linearised>,
+    /// `Σ γ r_n²` and `Σ γ |r_t|²` over the pairs with a normal.
+    along: Real,
+    across: Real,
+}
+
+impl PlaneSums {
+    fn new(k: usize) -> Self {
+        Self {
+            full: vec![Linearised::default(); k],
+            normal: vec![(Matrix6::zeros(), Vector6::zeros()); k],
+            bare: vec![Linearised::default(); k],
+            along: 0.0,
+            across: 0.0,
         }
     }
-    // Two tangent dimensions to one along the normal. Without normals (a mesh with no
-    // triangles) there is nothing to weigh apart: Procrustes stands.
-    if !(across > 0.0) {
-        return;
-    }
-    let w = (2.0 * along / across).clamp(MIN_TANGENT_WEIGHT, 1.0);
-    // The normal equations `A ξ = b` of every part in ξ = (ω, δ): the turn about the
-    // centre and the shift of the centre.
-    let zero = vec![(Matrix6::<Real>::zeros(), Vector6::<Real>::zeros()); k];
-    let partials: Vec<Vec<(Matrix6<Real>, Vector6<Real>)>> = (0..chunks)
-        .into_par_iter()
-        .map(|c| {
-            let mut acc = zero.clone();
-            for o in c * CHUNK..((c + 1) * CHUNK).min(points.len()) {
-                for ((v, j), g) in gamma.entries(o) {
-                    if !fitted[j] {
-                        continue;
-                    }
-                    let p = moved(v, j);
-                    let n = rot[j] * prob.normals[v];
-                    let weight = if n.norm_squared() > 0.0 {
-                        Mat3::identity() * w + (1.0 - w) * n * n.transpose()
-                    } else {
-                        Mat3::identity()
-                    };
-                    // The prediction's derivative in (ω, δ): [−[p − centre]×, I].
-                    let mut jac = Matrix3x6::<Real>::zeros();
-                    jac.fixed_view_mut::<3, 3>(0, 0)
-                        .copy_from(&(-(p - centre[j]).cross_matrix()));
-                    jac.fixed_view_mut::<3, 3>(0, 3)
-                        .copy_from(&Mat3::identity());
-                    let jw = jac.transpose() * weight;
-                    acc[j].0 += g * jw * jac;
-                    acc[j].1 += g * jw * (points[o] - p);
-                }
-            }
-            acc
-        })
-        .collect();
-    let mut normal = zero;
-    for part in &partials {
-        for (t, p) in normal.iter_mut().zip(part) {
-            t.0 += p.0;
-            t.1 += p.1;
+
+    fn merge(&mut self, other: &PlaneSums) {
+        for j in 0..self.full.len() {
+            self.full[j].merge(&other.full[j]);
+            self.bare[j].merge(&other.bare[j]);
+            self.normal[j].0 += other.normal[j].0;
+            self.normal[j].1 += other.normal[j].1;
         }
+        self.along += other.along;
+        self.across += other.across;
     }
-    for (j, (a, b)) in normal.iter().enumerate() {
-        if !fitted[j] {
-            continue;
-        }
-        let Some(step) = a.cholesky().map(|c| c.solve(b)) else {
-            continue;
-        };
-        let turn = Rotation3::new(Vec3::new(step[0], step[1], step[2])).into_inner();
-        let shift = Vec3::new(step[3], step[4], step[5]);
-        // Every point p goes to centre + shift + turn (p − centre).
-        let t = centre[j] + shift + turn * (frame.transforms[j].translation - centre[j]);
-        frame.transforms[j] = RigidTransform::from_matrix(&(turn * rot[j]), t);
+}
+
+/// The moments of a part's pairs from which `Σ γ JᵀJ` and `Σ γ Jᵀ r` follow, with
+/// `J = [−[q]×, I]` the derivative of the prediction in (ω, δ) and `q` the prediction
+/// less the part's centre.
+#[derive(Debug, Clone, Default)]
+struct Linearised {
+    /// `Σ γ`, `Σ γ q`, `Σ γ q qᵀ`.
+    w: Real,
+    q: Vec3,
+    qq: Mat3,
+    /// `Σ γ q × r` and `Σ γ r`.
+    qr: Vec3,
+    r: Vec3,
+}
+
+impl Linearised {
+    #[inline]
+    fn add(&mut self, g: Real, q: &Vec3, r: &Vec3) {
+        self.w += g;
+        self.q += g * q;
+        self.qq += (g * q) * q.transpose();
+        self.qr += g * q.cross(r);
+        self.r += g * r;
+    }
+
+    fn merge(&mut self, other: &Linearised) {
+        self.w += other.w;
+        self.q += other.q;
+        self.qq += other.qq;
+        self.qr += other.qr;
+        self.r += other.r;
+    }
+
+    /// `(Σ γ JᵀJ, Σ γ Jᵀ r)`: `JᵀJ = [[|q|² I − q qᵀ, [q]×], [[q]×ᵀ, I]]` and
+    /// `Jᵀ r = (q × r, r)`.
+    fn equations(&self) -> (Matrix6<Real>, Vector6<Real>) {
+        let mut a = Matrix6::zeros();
+        let cross = self.q.cross_matrix();
+        a.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(Mat3::identity() * self.qq.trace() - self.qq));
+        a.fixed_view_mut::<3, 3>(0, 3).copy_from(&cross);
+        a.fixed_view_mut::<3, 3>(3, 0).copy_from(&cross.transpose());
+        a.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&(Mat3::identity() * self.w));
+        let mut b = Vector6::zeros();
+        b.fixed_rows_mut::<3>(0).copy_from(&self.qr);
+        b.fixed_rows_mut::<3>(3).copy_from(&self.r);
+        (a, b)
     }
 }
 
@@ -498,7 +581,10 @@ mod tests {
             transforms: vec![procrustes],
             alpha: 0.1,
         };
-        plane_step(&prob, &mut frame, &gamma, &[true]);
+        let centroid = moments.centroids().map(|c| c.0);
+        let step = PlaneStep::gather(&prob, &frame, &gamma, &[centroid], vec![true]);
+        let w = step.tangent_weight().expect("the cap has normals");
+        step.apply(&mut frame, w);
         let (before, after) = (
             moved_by(&x, &procrustes),
             moved_by(&x, &frame.transforms[0]),
